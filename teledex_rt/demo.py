@@ -1,0 +1,196 @@
+"""The embedded demo: the bundled phone stream, sent over a real loopback
+WebSocket, drives a MuJoCo mocap body through the `teledex`-compatible API.
+
+No phone needed. Headless: it writes a plot (phone vs body path, stale spans
+shaded) and a rendered camera frame, and returns a summary.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+SCENE = """
+<mujoco model="teledex-rt link demo">
+  <option timestep="0.002"/>
+  <visual><headlight ambient="0.4 0.4 0.4"/><global offwidth="960" offheight="720"/></visual>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1=".85 .85 .85" rgb2=".7 .7 .7" width="256" height="256"/>
+    <material name="grid" texture="grid" texrepeat="8 8"/>
+    <texture type="skybox" builtin="gradient" rgb1=".55 .65 .8" rgb2=".15 .15 .2" width="64" height="64"/>
+  </asset>
+  <worldbody>
+    <light pos="0 -0.5 2.5" dir="0 0.2 -1"/>
+    <geom name="floor" type="plane" size="2 2 0.05" material="grid"/>
+    <geom name="desk" type="box" pos="0 0.25 0.35" size="0.35 0.2 0.35" rgba=".55 .45 .35 1"/>
+    <body name="phone" mocap="true" pos="0 0 1.0">
+      <geom name="phone_body" type="box" size="0.036 0.075 0.004" rgba=".1 .1 .12 1"/>
+      <geom name="screen" type="box" pos="0 0 0.0041" size="0.033 0.07 0.0002" rgba=".2 .5 .9 1"/>
+      <site name="x" type="cylinder" pos="0.04 0 0" zaxis="1 0 0" size="0.003 0.04" rgba="1 0 0 1"/>
+      <site name="y" type="cylinder" pos="0 0.04 0" zaxis="0 1 0" size="0.003 0.04" rgba="0 1 0 1"/>
+      <site name="z" type="cylinder" pos="0 0 0.04" size="0.003 0.04" rgba="0 0 1 1"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+ORIGIN = np.array([0.0, 0.0, 1.0])  #: where the phone's calibration pose sits in the scene [m]
+
+
+@dataclass
+class DemoSummary:
+    """What the demo saw. ``ok`` is False when the link did not deliver the stream."""
+
+    sent: int = 0
+    accepted: int = 0
+    drops: dict = field(default_factory=dict)
+    stale_spans: list = field(default_factory=list)
+    max_step: float = 0.0
+    track_err: float = 0.0
+    wall: float = 0.0
+    files: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.accepted > 0 and self.accepted >= 0.95 * self.sent
+
+    def text(self) -> str:
+        spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in self.stale_spans) or "none"
+        lines = [
+            "teledex-rt demo: bundled phone stream -> loopback WebSocket -> Session -> MuJoCo mocap body",
+            f"  frames sent {self.sent}, taken {self.accepted}, dropped {self.drops or 'none'}",
+            f"  stale spans flagged (stream gaps > stale_after): {spans}",
+            f"  body vs phone: max |error| {self.track_err * 1e3:.2f} mm, largest step between 10 ms samples "
+            f"{self.max_step * 1e3:.1f} mm",
+            f"  wall time {self.wall:.1f} s",
+        ]
+        lines += [f"  wrote {f}" for f in self.files]
+        return "\n".join(lines)
+
+
+def run_link_demo(out_dir: str = "demo-out", speed: float = 1.0, render: bool = True,
+                  trace: str | None = None) -> DemoSummary:
+    """Run the demo; see the module docstring. ``speed`` scales playback of the trace."""
+    import mujoco
+
+    from .handlers.mujoco import MujocoHandler
+    from .link.phone import play_trace
+    from .link.synth import bundled_trace
+    from .session import Session
+
+    trace = trace or bundled_trace()
+    os.makedirs(out_dir, exist_ok=True)
+    model = mujoco.MjModel.from_xml_string(SCENE)
+    data = mujoco.MjData(model)
+    lock = threading.Lock()
+    session = Session(port=0, host="127.0.0.1", show_qr=False)
+    handler = MujocoHandler(model, data, lock=lock)
+    handler.link_body("phone", position_origin=ORIGIN)
+    session.add_handler(handler)
+    summary = DemoSummary()
+    t_start = time.perf_counter()
+    port = session.start()
+    sent: list[int] = []
+    player = threading.Thread(
+        target=lambda: sent.append(play_trace(trace, f"ws://127.0.0.1:{port}/", speed=speed)), daemon=True
+    )
+    player.start()
+    rec_t, rec_body, rec_phone, rec_stale = [], [], [], []
+    body_id = model.body("phone").mocapid[0]
+    next_rec = 0.0
+    t0 = time.perf_counter()
+    while player.is_alive() or time.perf_counter() - t0 < 0.3:
+        with lock:
+            mujoco.mj_step(model, data)
+            body = data.mocap_pos[body_id].copy()
+        now = time.perf_counter() - t0
+        if now >= next_rec:
+            d = session.get_latest_data()
+            rec_t.append(now)
+            rec_body.append(body)
+            rec_phone.append(ORIGIN + d["position"] if d["position"] is not None else ORIGIN.copy())
+            rec_stale.append(bool(d["stale"]))
+            next_rec += 0.01
+        time.sleep(0.002)
+    player.join()
+    st = session.status()
+    session.stop()
+    summary.wall = time.perf_counter() - t_start
+    summary.sent = sent[0] if sent else 0
+    summary.accepted = st.accepted
+    summary.drops = st.drops
+    t = np.array(rec_t)
+    body = np.array(rec_body)
+    phone = np.array(rec_phone)
+    stale = np.array(rec_stale)
+    # stale spans after the first frame (before it, "stale" only means "not connected yet")
+    first = int(np.argmax(~stale)) if (~stale).any() else len(stale)
+    spans = []
+    i = first
+    while i < len(stale):
+        if stale[i]:
+            j = i
+            while j < len(stale) and stale[j]:
+                j += 1
+            if j < len(stale):  # the final span is the disconnect at the end
+                spans.append((t[i], t[j - 1]))
+            i = j
+        else:
+            i += 1
+    summary.stale_spans = spans
+    live = ~stale
+    if live.any():
+        summary.track_err = float(np.abs(body[live] - phone[live]).max())
+    if len(body) > 1:
+        summary.max_step = float(np.linalg.norm(np.diff(body, axis=0), axis=1).max())
+    summary.files.append(_plot(os.path.join(out_dir, "demo_link.png"), t, body, phone, stale))
+    if render:
+        summary.files.append(_render(os.path.join(out_dir, "demo_scene.png"), model, data))
+    return summary
+
+
+def _plot(path: str, t: np.ndarray, body: np.ndarray, phone: np.ndarray, stale: np.ndarray) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
+    for k, ax in enumerate(axes):
+        ax.plot(t, phone[:, k] - ORIGIN[k], color="0.6", lw=3, label="phone (get_latest_data)")
+        ax.plot(t, body[:, k] - ORIGIN[k], color="C0", lw=1.2, label="MuJoCo mocap body")
+        ymin, ymax = ax.get_ylim()
+        ax.fill_between(t, ymin, ymax, where=stale, color="C3", alpha=0.15, lw=0, label="flagged stale")
+        ax.set_ylim(ymin, ymax)
+        ax.set_ylabel(f"{'xyz'[k]} [m]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=3)
+    axes[0].set_title("teledex-rt demo: bundled phone stream over loopback WebSocket into MuJoCo")
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _render(path: str, model, data) -> str:
+    import mujoco
+    from PIL import Image
+
+    mujoco.mj_forward(model, data)
+    with mujoco.Renderer(model, 480, 640) as r:
+        cam = mujoco.MjvCamera()
+        cam.lookat[:] = [0.0, 0.0, 0.95]
+        cam.distance = 1.6
+        cam.azimuth = 135
+        cam.elevation = -25
+        r.update_scene(data, camera=cam)
+        Image.fromarray(r.render()).save(path)
+    return path

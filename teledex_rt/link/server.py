@@ -1,0 +1,559 @@
+"""The phone link: a hardened WebSocket server the TeleDex app connects to.
+
+One controlling phone at a time; frames validated by :class:`FrameParser`;
+latest-wins publication of :class:`Sample` to any thread; a watchdog that marks
+the stream stale; optional capture to a trace file.
+
+Threading: the server runs its own asyncio loop in a daemon thread.
+:meth:`LinkServer.latest`, :meth:`wait_for_sample`, :meth:`status`,
+:meth:`send` and :meth:`vibrate` may be called from any thread. Listener
+callbacks run on the link thread and must return quickly (hand work to
+another thread, as :class:`teledex_rt.Session` does).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import errno
+import ipaddress
+import json
+import logging
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.exceptions import ConnectionClosed
+
+from ..errors import ConfigError, LinkError, PortInUseError
+from .net import port_holder
+from .trace import TraceWriter
+from .wire import DropCounter, DropReason, FrameParser, Sample, WireLimits, _check_range
+
+log = logging.getLogger(__name__)
+
+CLOSE_POLICY = 1008  #: RFC 6455 "policy violation": used to refuse a second phone
+REFUSE_REASON = "another phone is in control of this robot"
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """Settings of the phone link, validated at construction.
+
+    Attributes:
+        host: Address to bind ("0.0.0.0": every IPv4 interface, as the app needs a LAN address).
+        port: TCP port, 0..65535 (0: any free port). Default 8888, as the app and `teledex` use.
+        stale_after: Gap [s] after the last frame at which the stream is stale, in [0.01, 10]. Default 0.2.
+        second_phone: What to do with a connection while a phone is in control:
+            "refuse" (close it with code 1008 and a reason) or "observe" (keep it,
+            ignore its frames). It never steers.
+        allow: Client addresses or networks allowed to connect ("192.168.1.23",
+            "192.168.1.0/24"); empty: any. Others get HTTP 403 before the handshake.
+        origins: Browser Origins allowed. Default: none, i.e. only clients that
+            send no Origin header (the app) may connect; a web page open in the
+            operator's browser is refused with HTTP 403.
+        next_free_port: When ``port`` is busy, take the next free one (up to
+            ``port + 20``) instead of raising :class:`PortInUseError`.
+        max_observers: Observer connections kept at once, 0..16 (more are refused).
+        ping_interval: Seconds [s] between server pings, in [0.5, 60]; a phone that
+            stops answering within ``ping_timeout`` [s] is disconnected, freeing control.
+        ping_timeout: See ``ping_interval``, in [0.5, 60].
+        capture: Path of a trace file to write (None: no capture).
+        limits: Frame validation limits.
+    """
+
+    host: str = "0.0.0.0"
+    port: int = 8888
+    stale_after: float = 0.2
+    second_phone: str = "refuse"
+    allow: Sequence[str] = ()
+    origins: Sequence[str] = ()
+    next_free_port: bool = False
+    max_observers: int = 4
+    ping_interval: float = 5.0
+    ping_timeout: float = 5.0
+    capture: str | os.PathLike | None = None
+    limits: WireLimits = field(default_factory=WireLimits)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.port, int) or isinstance(self.port, bool) or not 0 <= self.port <= 65535:
+            raise ConfigError("link.port", self.port, "an integer in [0, 65535]")
+        if not isinstance(self.host, str):
+            raise ConfigError("link.host", self.host, "an IP address or host name")
+        _check_range("link.stale_after", self.stale_after, 0.01, 10.0)
+        _check_range("link.ping_interval", self.ping_interval, 0.5, 60.0)
+        _check_range("link.ping_timeout", self.ping_timeout, 0.5, 60.0)
+        if self.second_phone not in ("refuse", "observe"):
+            raise ConfigError("link.second_phone", self.second_phone, '"refuse" or "observe"')
+        if not isinstance(self.max_observers, int) or not 0 <= self.max_observers <= 16:
+            raise ConfigError("link.max_observers", self.max_observers, "an integer in [0, 16]")
+        if isinstance(self.allow, str):
+            object.__setattr__(self, "allow", (self.allow,))
+        if isinstance(self.origins, str):
+            object.__setattr__(self, "origins", (self.origins,))
+        for a in self.allow:
+            try:
+                ipaddress.ip_network(a, strict=False)
+            except ValueError:
+                raise ConfigError("link.allow", a, "IP addresses or networks like 192.168.1.0/24") from None
+
+    def allowed_networks(self) -> list[ipaddress.IPv4Network | ipaddress.IPv6Network]:
+        return [ipaddress.ip_network(a, strict=False) for a in self.allow]
+
+
+@dataclass(frozen=True)
+class LinkStatus:
+    """A consistent snapshot of the link, for the operator's status line.
+
+    Attributes:
+        port: The port actually bound.
+        connected: A phone is in control.
+        peer: Its "ip:port" ("" when none).
+        fps: Accepted frames per second over the last second [Hz].
+        age: Seconds since the last accepted frame [s] (inf before any).
+        stale: True when no phone is in control or ``age > stale_after``.
+        received: Frames received from the controlling phone.
+        accepted: Frames taken (samples published).
+        drops: Dropped frames per reason (``bad_landmarks`` counts hand parts removed).
+        hand: The last sample carries a hand.
+        observers: Observer connections open.
+        refused: Connections refused so far (second phones, over the observer cap).
+        connections: Controlling connections so far.
+    """
+
+    port: int
+    connected: bool
+    peer: str
+    fps: float
+    age: float
+    stale: bool
+    received: int
+    accepted: int
+    drops: dict[str, int]
+    hand: bool
+    observers: int
+    refused: int
+    connections: int
+
+    def line(self) -> str:
+        """One human line: ``peer 10.0.0.7:5123 | 59.9 fps | age 12 ms | drops: none | hand: yes``."""
+        if not self.connected:
+            head = f"waiting for a phone on port {self.port}"
+        else:
+            age = "-" if math.isinf(self.age) else f"{self.age * 1e3:.0f} ms"
+            head = f"peer {self.peer} | {self.fps:4.1f} fps | age {age}{' STALE' if self.stale else ''}"
+        drops = ", ".join(f"{k}={v}" for k, v in sorted(self.drops.items())) or "none"
+        extra = f" | observers {self.observers}" if self.observers else ""
+        extra += f" | refused {self.refused}" if self.refused else ""
+        return f"{head} | drops: {drops} | hand: {'yes' if self.hand else 'no'}{extra}"
+
+
+class LinkListener:
+    """Callbacks from the link thread. Override what you need; keep them quick."""
+
+    def on_sample(self, sample: Sample) -> None:
+        """A frame was accepted."""
+
+    def on_connect(self, peer: str, conn: int) -> None:
+        """A phone took control."""
+
+    def on_disconnect(self, peer: str, conn: int, code: int | None) -> None:
+        """The controlling phone went away."""
+
+    def on_stale(self, age: float) -> None:
+        """The stream went stale: no frame for ``age`` [s] > stale_after, or a disconnect."""
+
+    def on_fresh(self, sample: Sample) -> None:
+        """The stream is current again after being stale."""
+
+
+class LinkServer:
+    """The hardened TeleDex WebSocket server. See the module docstring for threading."""
+
+    def __init__(self, config: LinkConfig | None = None, clock: Callable[[], float] = time.monotonic):
+        self.config = config or LinkConfig()
+        self._clock = clock
+        self._t0 = clock()
+        self._parser = FrameParser(self.config.limits)
+        self.drops = DropCounter()
+        self._listeners: list[LinkListener] = []
+        self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)
+        self._latest: Sample | None = None
+        self._controller: ServerConnection | None = None
+        self._peer = ""
+        self._conn = 0
+        self._observers: set[ServerConnection] = set()
+        self._refused = 0
+        self._received = 0
+        self._accepted = 0
+        self._arrivals: collections.deque[float] = collections.deque(maxlen=4096)
+        self._stale = True
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._server = None
+        self._stop_event: asyncio.Event | None = None
+        self._capture: TraceWriter | None = None
+        self.port: int | None = None
+        self._networks = self.config.allowed_networks()
+
+    # ------------------------------------------------------------------ lifecycle
+    def add_listener(self, listener: LinkListener) -> LinkListener:
+        """Register callbacks (before or after start)."""
+        self._listeners.append(listener)
+        return listener
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self, timeout: float = 5.0) -> int:
+        """Bind and serve in a background thread. Returns the bound port.
+
+        Raises:
+            PortInUseError: the port is busy (and ``next_free_port`` is off, or
+                no port up to ``port + 20`` was free). Nobody is killed.
+            LinkError: any other failure to bind, or already started.
+        """
+        if self.running:
+            raise LinkError("the link is already running; call stop() first")
+        if self.config.capture is not None:
+            self._capture = TraceWriter(self.config.capture)
+        ready = threading.Event()
+        failure: list[BaseException] = []
+        self._thread = threading.Thread(
+            target=self._run, args=(ready, failure), name="teledex-link", daemon=True
+        )
+        self._thread.start()
+        if not ready.wait(timeout):
+            raise LinkError(f"the link did not start within {timeout} s")
+        if failure:
+            self._thread.join(timeout)
+            self._thread = None
+            if self._capture is not None:
+                self._capture.close()
+                self._capture = None
+            raise failure[0]
+        assert self.port is not None
+        return self.port
+
+    def stop(self, timeout: float = 3.0) -> None:
+        """Close every connection (code 1001), free the port, join the thread. Idempotent."""
+        loop, thread = self._loop, self._thread
+        if thread is None or loop is None:
+            return
+        if thread.is_alive() and self._stop_event is not None:
+            try:
+                loop.call_soon_threadsafe(self._stop_event.set)
+            except RuntimeError:  # loop already closed
+                pass
+        thread.join(timeout)
+        if thread.is_alive():
+            log.error("the link thread did not stop within %.1f s", timeout)
+        self._thread = None
+        if self._capture is not None:
+            self._capture.close()
+
+    def __enter__(self) -> "LinkServer":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ reading
+    def now(self) -> float:
+        """The link clock [s]: monotonic seconds since this server was created."""
+        return self._clock() - self._t0
+
+    @property
+    def connected(self) -> bool:
+        """A phone is in control."""
+        with self._lock:
+            return self._controller is not None
+
+    def latest(self) -> Sample | None:
+        """The newest accepted sample (latest wins), or None. Check :meth:`is_stale`."""
+        return self._latest
+
+    def is_stale(self) -> bool:
+        """True when no phone is in control, no sample yet, or the last is older than stale_after."""
+        s = self._latest
+        return not self.connected or s is None or self.now() - s.t > self.config.stale_after
+
+    def wait_for_sample(self, after_seq: int = 0, timeout: float | None = None) -> Sample | None:
+        """Block until a sample with ``seq > after_seq`` exists; return the newest (None on timeout)."""
+        with self._cond:
+            ok = self._cond.wait_for(
+                lambda: self._latest is not None and self._latest.seq > after_seq, timeout
+            )
+            return self._latest if ok else None
+
+    def status(self) -> LinkStatus:
+        now = self.now()
+        with self._lock:
+            while self._arrivals and now - self._arrivals[0] > 1.0:
+                self._arrivals.popleft()
+            s = self._latest
+            connected = self._controller is not None
+            age = now - s.t if s is not None else math.inf
+            return LinkStatus(
+                port=self.port or 0,
+                connected=connected,
+                peer=self._peer if connected else "",
+                fps=float(len(self._arrivals)),
+                age=age,
+                stale=not connected or age > self.config.stale_after,
+                received=self._received,
+                accepted=self._accepted,
+                drops=self.drops.snapshot(),
+                hand=bool(s is not None and s.has_hand),
+                observers=len(self._observers),
+                refused=self._refused,
+                connections=self._conn,
+            )
+
+    # ------------------------------------------------------------------ writing
+    def send(self, obj: dict) -> bool:
+        """Send a JSON object to the controlling phone (non-blocking, any thread).
+
+        Returns:
+            False when no phone is in control (nothing sent).
+        """
+        loop = self._loop
+        with self._lock:
+            ws = self._controller
+        if ws is None or loop is None or not self.running:
+            return False
+        text = json.dumps(obj, allow_nan=False)
+
+        async def _send() -> None:
+            try:
+                await ws.send(text)
+            except ConnectionClosed:
+                pass
+
+        try:
+            asyncio.run_coroutine_threadsafe(_send(), loop)
+        except RuntimeError:  # loop closing
+            return False
+        return True
+
+    def vibrate(self, duration: float = 0.1, intensity: float = 1.0, sharpness: float = 1.0) -> bool:
+        """Ask the app to vibrate: duration [s] in [0, 5], intensity and sharpness in [0, 1].
+
+        Raises:
+            ConfigError: a value outside its range (or not finite).
+        """
+        _check_range("vibrate.duration", duration, 0.0, 5.0)
+        _check_range("vibrate.intensity", intensity, 0.0, 1.0)
+        _check_range("vibrate.sharpness", sharpness, 0.0, 1.0)
+        return self.send(
+            {"vibrate": True, "duration": float(duration), "intensity": float(intensity), "sharpness": float(sharpness)}
+        )
+
+    # ------------------------------------------------------------------ the loop
+    def _run(self, ready: threading.Event, failure: list[BaseException]) -> None:
+        loop = asyncio.new_event_loop()
+        self._loop = loop
+        try:
+            loop.run_until_complete(self._main(ready, failure))
+        except BaseException as exc:  # noqa: BLE001 - reported to start() or logged
+            if not ready.is_set():
+                failure.append(exc)
+                ready.set()
+            else:
+                log.exception("the link stopped on an error")
+        finally:
+            ready.set()
+            try:
+                loop.run_until_complete(loop.shutdown_asyncgens())
+            finally:
+                loop.close()
+
+    async def _bind(self):
+        cfg = self.config
+        origins = [None, *cfg.origins]
+        last = None
+        ports = [cfg.port] if (not cfg.next_free_port or cfg.port == 0) else range(cfg.port, min(cfg.port + 21, 65536))
+        for port in ports:
+            try:
+                server = await serve(
+                    self._handle,
+                    cfg.host,
+                    port,
+                    origins=origins,
+                    process_request=self._screen,
+                    compression=None,
+                    max_size=cfg.limits.max_frame_bytes,
+                    max_queue=32,
+                    open_timeout=5,
+                    close_timeout=1,
+                    ping_interval=cfg.ping_interval,
+                    ping_timeout=cfg.ping_timeout,
+                )
+            except OSError as exc:
+                if exc.errno != errno.EADDRINUSE:
+                    raise LinkError(f"cannot listen on {cfg.host}:{port}: {exc}") from exc
+                last = PortInUseError(cfg.host, port, port_holder(port))
+                continue
+            if port != cfg.port:
+                log.warning("port %d is busy (%s); using port %d", cfg.port, port_holder(cfg.port) or "?", port)
+            return server
+        assert last is not None
+        if len(ports) > 1:
+            raise PortInUseError(cfg.host, cfg.port, f"{last.holder or 'unknown'}; ports up to {ports[-1]} are busy too")
+        raise last
+
+    async def _main(self, ready: threading.Event, failure: list[BaseException]) -> None:
+        self._stop_event = asyncio.Event()
+        try:
+            server = await self._bind()
+        except BaseException as exc:  # noqa: BLE001 - handed to start()
+            failure.append(exc)
+            ready.set()
+            return
+        self._server = server
+        self.port = server.sockets[0].getsockname()[1]
+        log.info("link listening on %s:%d", self.config.host, self.port)
+        ready.set()
+        watchdog = asyncio.create_task(self._watchdog())
+        try:
+            await self._stop_event.wait()
+        finally:
+            watchdog.cancel()
+            server.close(close_connections=True)
+            await server.wait_closed()
+            log.info("link on port %d stopped", self.port)
+
+    async def _watchdog(self) -> None:
+        period = min(self.config.stale_after / 4, 0.02)
+        while True:
+            await asyncio.sleep(period)
+            s = self._latest
+            with self._lock:
+                connected = self._controller is not None
+                was_stale = self._stale
+            if was_stale or s is None or not connected:
+                continue
+            age = self.now() - s.t
+            if age > self.config.stale_after:
+                with self._lock:
+                    self._stale = True
+                log.warning("phone stream stale: no frame for %.0f ms", age * 1e3)
+                self._emit("on_stale", age)
+
+    def _emit(self, name: str, *args: object) -> None:
+        for listener in list(self._listeners):
+            try:
+                getattr(listener, name)(*args)
+            except Exception:  # noqa: BLE001 - a user callback must not kill the link
+                log.exception("listener %s.%s failed", type(listener).__name__, name)
+
+    def _screen(self, connection: ServerConnection, request):
+        """Before the handshake: refuse addresses outside the allow-list (HTTP 403)."""
+        if not self._networks:
+            return None
+        ip = ipaddress.ip_address(connection.remote_address[0])
+        if getattr(ip, "ipv4_mapped", None):
+            ip = ip.ipv4_mapped
+        if any(ip in net for net in self._networks):
+            return None
+        log.warning("refused %s: not in the allow-list", ip)
+        with self._lock:
+            self._refused += 1
+        return connection.respond(403, "address not allowed\n")
+
+    @staticmethod
+    def _peer_of(ws: ServerConnection) -> str:
+        addr = ws.remote_address
+        host, port = addr[0], addr[1]
+        return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+    async def _handle(self, ws: ServerConnection) -> None:
+        peer = self._peer_of(ws)
+        with self._lock:
+            take = self._controller is None
+            if take:
+                self._controller = ws
+                self._conn += 1
+                conn = self._conn
+                self._peer = peer
+            elif self.config.second_phone == "observe" and len(self._observers) < self.config.max_observers:
+                self._observers.add(ws)
+                conn = 0
+            else:
+                self._refused += 1
+                conn = -1
+        if conn == -1:
+            log.warning("refused %s: %s", peer, REFUSE_REASON)
+            await ws.close(CLOSE_POLICY, REFUSE_REASON)
+            return
+        if not take:
+            await self._observe(ws, peer)
+            return
+        log.info("phone %s connected (connection %d)", peer, conn)
+        t = self.now()
+        if self._capture is not None:
+            self._capture.event(t, "connect", peer)
+        self._emit("on_connect", peer, conn)
+        try:
+            async for message in ws:
+                self._on_frame(message, conn, peer)
+        except ConnectionClosed:
+            pass
+        finally:
+            code = ws.close_code
+            if code == 1009:
+                self.drops.count(DropReason.OVERSIZE, "frame over max_frame_bytes; connection closed", peer)
+            with self._lock:
+                self._controller = None
+                self._peer = ""
+                was_stale, self._stale = self._stale, True
+            t = self.now()
+            if self._capture is not None:
+                self._capture.event(t, "disconnect", peer, code)
+            log.info("phone %s disconnected (code %s)", peer, code)
+            self._emit("on_disconnect", peer, conn, code)
+            if not was_stale:
+                s = self._latest
+                self._emit("on_stale", t - s.t if s is not None else math.inf)
+
+    async def _observe(self, ws: ServerConnection, peer: str) -> None:
+        log.warning("%s connected as an observer: its frames are ignored (%s)", peer, REFUSE_REASON)
+        try:
+            async for _ in ws:
+                self.drops.count("observer", "frames of an observer are ignored", peer)
+        except ConnectionClosed:
+            pass
+        finally:
+            with self._lock:
+                self._observers.discard(ws)
+
+    def _on_frame(self, message: str | bytes, conn: int, peer: str) -> None:
+        t = self.now()
+        out = self._parser.parse(message, t, conn, peer)
+        if self._capture is not None:
+            self._capture.frame(t, message, out.message)
+        s = out.sample
+        if s is None:
+            with self._lock:
+                self._received += 1
+            self.drops.count(out.reason, out.detail, peer)
+            return
+        if out.hand_dropped is not None:
+            self.drops.count(out.hand_dropped, out.detail, peer)
+        with self._cond:
+            self._received += 1
+            self._accepted += 1
+            self._arrivals.append(t)
+            self._latest = s
+            fresh, self._stale = self._stale, False
+            self._cond.notify_all()
+        if fresh:
+            self._emit("on_fresh", s)
+        self._emit("on_sample", s)

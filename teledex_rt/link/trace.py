@@ -1,0 +1,187 @@
+"""Capture and replay of the raw phone stream (the trace format).
+
+A trace is a JSON-lines file, one event a line, ``t`` in monotonic seconds
+since the link started:
+
+- ``{"t": 1.234, "msg": {...}}`` a frame as received, decoded (strict JSON);
+- ``{"t": 1.234, "raw": "...", "truncated": false}`` a frame that was not strict
+  JSON (or held a number beyond float64), kept as text, cut at 4096 characters;
+- ``{"t": 1.234, "binary": 17}`` a binary frame of 17 bytes (contents not kept);
+- ``{"t": 0.5, "event": "connect", "peer": "ip:port"}`` and
+  ``{"t": 9.8, "event": "disconnect", "peer": "ip:port", "code": 1000}``.
+
+:func:`read_trace` feeds the frames through the same :class:`FrameParser` the
+live link uses, so it yields the very samples the live link produced.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+from dataclasses import dataclass
+from typing import IO, Iterator
+
+from ..errors import TraceError
+from .wire import DropCounter, DropReason, FrameParser, Sample, WireLimits, decode_json
+
+log = logging.getLogger(__name__)
+
+RAW_KEEP = 4096  #: characters of a non-JSON frame kept in a trace
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    """A connection event of the controlling phone.
+
+    Attributes:
+        t: Time [s] on the link clock.
+        kind: ``"connect"`` or ``"disconnect"``.
+        peer: ``"ip:port"`` of the phone.
+        conn: Connection number (as in :attr:`Sample.conn`).
+        code: WebSocket close code of a disconnect (None if unknown).
+    """
+
+    t: float
+    kind: str
+    peer: str
+    conn: int
+    code: int | None = None
+
+
+class TraceWriter:
+    """Writes trace lines; each line is flushed, so a killed process loses at most one.
+
+    Thread-safe. Use as a context manager or call :meth:`close`.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = os.fspath(path)
+        try:
+            self._f: IO[str] | None = open(self.path, "w", encoding="utf-8", buffering=1)
+        except OSError as exc:
+            raise TraceError(f"cannot open capture file {self.path!r} for writing: {exc}") from exc
+        self._lock = threading.Lock()
+        self.lines = 0
+
+    def _write(self, obj: dict) -> None:
+        line = json.dumps(obj, separators=(",", ":"), allow_nan=False)
+        with self._lock:
+            if self._f is None:
+                return
+            self._f.write(line + "\n")
+            self.lines += 1
+
+    def frame(self, t: float, text: str | bytes, message: object) -> None:
+        """Record one received frame; ``message`` is its decoded JSON or None."""
+        if isinstance(text, (bytes, bytearray, memoryview)):
+            self._write({"t": t, "binary": len(text)})
+            return
+        if message is not None:
+            try:
+                self._write({"t": t, "msg": message})
+                return
+            except ValueError:  # holds inf (e.g. 1e400): keep the text instead
+                pass
+        self._write({"t": t, "raw": text[:RAW_KEEP], "truncated": len(text) > RAW_KEEP})
+
+    def event(self, t: float, kind: str, peer: str, code: int | None = None) -> None:
+        obj: dict = {"t": t, "event": kind, "peer": peer}
+        if code is not None:
+            obj["code"] = code
+        self._write(obj)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._f is not None:
+                self._f.close()
+                self._f = None
+
+    def __enter__(self) -> "TraceWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class TraceReader:
+    """Iterates a trace file's samples (and, with ``events=True``, its LinkEvents).
+
+    Attributes:
+        drops: Frames dropped while reading, per reason, exactly as the live link counted.
+    """
+
+    def __init__(self, path: str | os.PathLike, limits: WireLimits | None = None, events: bool = False):
+        self.path = os.fspath(path)
+        if not os.path.isfile(self.path):
+            raise TraceError(f"trace file {self.path!r} does not exist")
+        self.limits = limits or WireLimits()
+        self.events = events
+        self.drops = DropCounter(log_interval=float("inf"))
+
+    def __iter__(self) -> Iterator[Sample | LinkEvent]:
+        self.drops = DropCounter(log_interval=float("inf"))
+        parser = FrameParser(self.limits)
+        conn = 0
+        peer = ""
+        with open(self.path, encoding="utf-8") as f:
+            lines = f.readlines()
+        for i, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            try:
+                obj = decode_json(line)
+                if not isinstance(obj, dict) or not isinstance(obj.get("t"), (int, float)):
+                    raise ValueError("not a trace event (an object with a numeric 't')")
+            except ValueError as exc:
+                if i == len(lines) and not line.endswith("\n"):
+                    log.warning("%s: ignoring a truncated last line %d", self.path, i)
+                    break
+                raise TraceError(f"{self.path}:{i}: {exc}") from None
+            t = float(obj["t"])
+            if "event" in obj:
+                kind = obj["event"]
+                if kind == "connect":
+                    conn += 1
+                    peer = str(obj.get("peer", ""))
+                if self.events and kind in ("connect", "disconnect"):
+                    yield LinkEvent(t, kind, str(obj.get("peer", peer)), conn, obj.get("code"))
+                continue
+            if "msg" in obj:
+                out = parser.parse_message(obj["msg"], t, conn, peer)
+            elif "raw" in obj:
+                if obj.get("truncated"):
+                    self.drops.count(DropReason.NOT_JSON)
+                    continue
+                out = parser.parse(str(obj["raw"]), t, conn, peer)
+            elif "binary" in obj:
+                self.drops.count(DropReason.BINARY)
+                continue
+            else:
+                raise TraceError(f"{self.path}:{i}: a trace line needs one of msg, raw, binary, event")
+            if out.sample is None:
+                self.drops.count(out.reason, out.detail)
+                continue
+            if out.hand_dropped is not None:
+                self.drops.count(out.hand_dropped, out.detail)
+            yield out.sample
+
+
+def read_trace(path: str | os.PathLike, limits: WireLimits | None = None, events: bool = False) -> TraceReader:
+    """Samples of a trace file, exactly as the live link produced them.
+
+    Args:
+        path: A trace written by ``teledex-rt serve --capture`` (or by
+            :class:`TraceWriter`).
+        limits: The validation limits the live link used (default: the defaults).
+        events: Also yield :class:`LinkEvent` (connect/disconnect) in order.
+
+    Returns:
+        An iterable; iterate it again to replay again. Its ``drops`` counts what was dropped.
+
+    Raises:
+        TraceError: the file is missing, or a line (other than a cut-off last one)
+            is not a trace event.
+    """
+    return TraceReader(path, limits, events)
