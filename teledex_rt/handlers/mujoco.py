@@ -5,8 +5,7 @@ Same names, options and maths as ``teledex.MujocoHandler``. Added:
 - an unknown name raises :class:`ConfigError` listing the valid names (``teledex``
   silently linked id -1, i.e. the world body);
 - ``lock``: pass the ``threading.Lock`` you hold around ``mj_step`` and the
-  handler writes under it, so the simulation never sees a half-written pose;
-- stale data (no frame for ``stale_after``) is never written.
+  handler writes under it, so the simulation never sees a half-written pose.
 """
 
 from __future__ import annotations
@@ -71,11 +70,10 @@ class LinkedFrame:
             self.last_toggle = toggle
         if latest_data.get("button") and self.button_fn is not None:
             self.button_fn()
-        if not latest_data.get("stale", False):
-            quat = np.zeros(4)
-            mujoco.mju_mat2Quat(quat, pose[:3, :3].flatten())
-            with lock if lock is not None else _NOLOCK:
-                self._write(model, data, pose[:3, 3], quat)
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, pose[:3, :3].flatten())
+        with lock if lock is not None else _NOLOCK:
+            self._write(model, data, pose[:3, 3], quat)
         if self.vibrate_fn is not None:
             return bool(self.vibrate_fn())
         return False

@@ -76,10 +76,11 @@ class ScriptedPhone:
         self.close_reason: str | None = None
 
     def connect(self) -> "ScriptedPhone":
-        self._ws = connect(
+        self._cm = connect(
             self.url, proxy=None, origin=self._origin, open_timeout=self._open_timeout,
             compression=None, max_size=2**24,
         )
+        self._ws = self._cm.__enter__()  # websockets >= 17 wants connect() entered as a context
         self._rx = threading.Thread(target=self._receive, name="scripted-phone-rx", daemon=True)
         self._rx.start()
         return self
@@ -147,12 +148,12 @@ class ScriptedPhone:
 
     def close(self) -> None:
         if self._ws is not None:
-            self._ws.close()
+            self._cm.__exit__(None, None, None)
         if self._rx is not None:
             self._rx.join(2.0)
 
     def __enter__(self) -> "ScriptedPhone":
-        return self.connect()
+        return self if self._ws is not None else self.connect()
 
     def __exit__(self, *exc: object) -> None:
         self.close()

@@ -266,6 +266,11 @@ class LinkServer:
         self.stop()
 
     # ------------------------------------------------------------------ reading
+    @property
+    def clock_origin(self) -> float:
+        """Where the link clock's zero lies on the injected clock (``time.monotonic`` by default) [s]."""
+        return self._t0
+
     def now(self) -> float:
         """The link clock [s]: monotonic seconds since this server was created."""
         return self._clock() - self._t0
@@ -501,15 +506,18 @@ class LinkServer:
         if self._capture is not None:
             self._capture.event(t, "connect", peer)
         self._emit("on_connect", peer, conn)
+        code: int | None = None
         try:
             async for message in ws:
                 self._on_frame(message, conn, peer)
-        except ConnectionClosed:
-            pass
-        finally:
-            code = ws.close_code
-            if code == 1009:
+        except ConnectionClosed as exc:
+            if exc.sent is not None and exc.sent.code == 1009:
                 self.drops.count(DropReason.OVERSIZE, "frame over max_frame_bytes; connection closed", peer)
+            frame = exc.rcvd or exc.sent
+            code = frame.code if frame is not None else 1006
+        finally:
+            if code is None:
+                code = ws.close_code
             with self._lock:
                 self._controller = None
                 self._peer = ""

@@ -195,36 +195,32 @@ def decode_json(text: str) -> object:
         raise ValueError("JSON nested too deeply") from exc
 
 
-def _is_number(v: object) -> bool:
-    return (isinstance(v, float) or isinstance(v, int)) and not isinstance(v, bool)
+# json gives float or int for numbers; bool is not a number here (type(True) is bool, not int)
+_NUMBER_TYPES = frozenset((float, int))
+
+# The checks below work on Python floats, not numpy: a frame is ~100 numbers and
+# numpy's per-call overhead (worse with cold caches between 60 Hz frames) would
+# dominate. One np.array per field is built only once the field is valid.
 
 
-def _matrix(value: object, rows: int, cols: int, name: str) -> np.ndarray:
-    """A list of `rows` lists of `cols` JSON numbers -> float64 array, or _Reject."""
-    if not isinstance(value, list) or len(value) != rows:
-        raise _Reject(DropReason.BAD_SHAPE, f"{name} must be a list of {rows} lists of {cols} numbers")
-    for row in value:
-        if not isinstance(row, list) or len(row) != cols or not all(_is_number(v) for v in row):
-            raise _Reject(DropReason.BAD_SHAPE, f"{name} must be a list of {rows} lists of {cols} numbers")
-    try:
-        a = np.array(value, dtype=np.float64)
-    except OverflowError:  # a JSON integer beyond float64
-        raise _Reject(DropReason.NON_FINITE, f"{name} has a number beyond float64") from None
-    if not np.isfinite(a).all():  # 1e400 decodes to inf
-        raise _Reject(DropReason.NON_FINITE, f"{name} has a non-finite number")
-    return a
-
-
-def _vector(value: object, n: int, name: str) -> np.ndarray:
-    if not isinstance(value, list) or len(value) != n or not all(_is_number(v) for v in value):
+def _floats(value: object, n: int, name: str) -> list[float]:
+    """A list of n JSON numbers -> list of finite floats, or _Reject."""
+    if type(value) is not list or len(value) != n or not {type(v) for v in value} <= _NUMBER_TYPES:
         raise _Reject(DropReason.BAD_SHAPE, f"{name} must be a list of {n} numbers")
     try:
-        a = np.array(value, dtype=np.float64)
-    except OverflowError:
+        out = [float(v) for v in value]
+    except OverflowError:  # a JSON integer beyond float64
         raise _Reject(DropReason.NON_FINITE, f"{name} has a number beyond float64") from None
-    if not np.isfinite(a).all():
+    if not all(map(math.isfinite, out)):  # 1e400 decodes to inf
         raise _Reject(DropReason.NON_FINITE, f"{name} has a non-finite number")
-    return a
+    return out
+
+
+def _rows(value: object, rows: int, cols: int, name: str) -> list[float]:
+    """A list of `rows` lists of `cols` JSON numbers -> flat list of finite floats, or _Reject."""
+    if type(value) is not list or len(value) != rows or not all(type(r) is list and len(r) == cols for r in value):
+        raise _Reject(DropReason.BAD_SHAPE, f"{name} must be a list of {rows} lists of {cols} numbers")
+    return _floats([v for r in value for v in r], rows * cols, name)
 
 
 def _flag(msg: dict, key: str) -> bool:
@@ -236,8 +232,38 @@ def _flag(msg: dict, key: str) -> bool:
     return v
 
 
+def _gram_error(c: list[list[float]]) -> float:
+    """||C^T C - I||_F for the columns c[0..2] (equal to ||R^T R - I||_F, R = columns)."""
+    e = 0.0
+    for j in range(3):
+        for k in range(3):
+            g = c[j][0] * c[k][0] + c[j][1] * c[k][1] + c[j][2] * c[k][2] - (1.0 if j == k else 0.0)
+            e += g * g
+    return math.sqrt(e)
+
+
+def _newton_schulz(c: list[list[float]]) -> list[list[float]]:
+    """One polar (Newton-Schulz) step on the columns c: C <- C (3I - C^T C) / 2.
+    Quadratic convergence: an error of 1e-7 (float32 from the app) becomes ~1e-14."""
+    (a0, a1, a2), (b0, b1, b2), (d0, d1, d2) = c
+    gaa = a0 * a0 + a1 * a1 + a2 * a2
+    gbb = b0 * b0 + b1 * b1 + b2 * b2
+    gdd = d0 * d0 + d1 * d1 + d2 * d2
+    gab = a0 * b0 + a1 * b1 + a2 * b2
+    gad = a0 * d0 + a1 * d1 + a2 * d2
+    gbd = b0 * d0 + b1 * d1 + b2 * d2
+    # M = 1.5 I - 0.5 G (symmetric); new column k = sum_j c_j M[j][k]
+    maa, mbb, mdd = 1.5 - 0.5 * gaa, 1.5 - 0.5 * gbb, 1.5 - 0.5 * gdd
+    mab, mad, mbd = -0.5 * gab, -0.5 * gad, -0.5 * gbd
+    return [
+        [a0 * maa + b0 * mab + d0 * mad, a1 * maa + b1 * mab + d1 * mad, a2 * maa + b2 * mab + d2 * mad],
+        [a0 * mab + b0 * mbb + d0 * mbd, a1 * mab + b1 * mbb + d1 * mbd, a2 * mab + b2 * mbb + d2 * mbd],
+        [a0 * mad + b0 * mbd + d0 * mdd, a1 * mad + b1 * mbd + d1 * mdd, a2 * mad + b2 * mbd + d2 * mdd],
+    ]
+
+
 def nearest_rotation(M: np.ndarray) -> np.ndarray:
-    """The proper rotation closest to M in the Frobenius norm (polar decomposition)."""
+    """The proper rotation closest to M in the Frobenius norm (polar decomposition by SVD)."""
     U, _, Vt = np.linalg.svd(M)
     R = U @ Vt
     if np.linalg.det(R) < 0:  # keep it proper; callers reject reflections before
@@ -259,7 +285,7 @@ class FrameParser:
         self.limits = limits or WireLimits()
         self._seq = 0
         self._prev_conn = -1
-        self._prev_landmarks: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
+        self._prev_landmarks: tuple[object, object] = (None, None)
 
     @property
     def last_seq(self) -> int:
@@ -292,45 +318,51 @@ class FrameParser:
         if "rotation" not in msg or "position" not in msg:
             missing = [k for k in ("rotation", "position") if k not in msg]
             raise _Reject(DropReason.MISSING_FIELD, "missing " + ", ".join(missing))
-        cols = _matrix(msg["rotation"], 3, 3, "rotation")
-        R = cols.T  # the app sends columns
-        err = float(np.linalg.norm(R.T @ R - np.eye(3)))
-        if err > lim.rotation_tolerance:
+        flat = _rows(msg["rotation"], 3, 3, "rotation")
+        cols = [flat[0:3], flat[3:6], flat[6:9]]  # the app sends columns
+        err = _gram_error(cols)
+        if not err <= lim.rotation_tolerance:
             raise _Reject(DropReason.NOT_ROTATION, f"||R^T R - I|| = {err:.3g} > {lim.rotation_tolerance}")
-        if np.linalg.det(R) <= 0.0:
+        c0, c1, c2 = cols
+        det = (c0[0] * (c1[1] * c2[2] - c1[2] * c2[1]) - c1[0] * (c0[1] * c2[2] - c0[2] * c2[1])
+               + c2[0] * (c0[1] * c1[2] - c0[2] * c1[1]))
+        if det <= 0.0:
             raise _Reject(DropReason.NOT_ROTATION, "det(R) <= 0 (a reflection)")
-        if err > 1e-12:
-            R = nearest_rotation(R)
-        else:
-            R = np.ascontiguousarray(R)
-        p = _vector(msg["position"], 3, "position")
-        r = float(np.linalg.norm(p))
+        if err > 1e-4:  # a visibly non-orthonormal matrix: exact polar decomposition
+            R = nearest_rotation(np.array(cols).T)
+        else:  # the usual float32 rounding: two Newton-Schulz steps reach machine precision
+            if err > 1e-15:
+                cols = _newton_schulz(_newton_schulz(cols))
+            R = np.array(cols).T
+        R = np.ascontiguousarray(R)
+        pl = _floats(msg["position"], 3, "position")
+        r = math.hypot(*pl)
         if r > lim.max_radius:
             raise _Reject(DropReason.POSITION_RANGE, f"|position| = {r:.3g} m > {lim.max_radius} m")
         toggle = _flag(msg, "toggle")
         button = _flag(msg, "button")
         button2 = _flag(msg, "button_secondary")
         fa = msg.get("finger_angles")
-        finger_angles = None if fa is None else _readonly(_vector(fa, 5, "finger_angles"))
+        finger_angles = None if fa is None else _readonly(np.array(_floats(fa, 5, "finger_angles")))
 
         # The hand: a bad hand part is removed, the pose is kept.
         hand_dropped = None
         detail = ""
+        raw_lm, raw_wlm = msg.get("landmarks"), msg.get("world_landmarks")
         try:
-            lm = self._landmarks(msg, "landmarks", lim.max_image_landmark)
-            wlm = self._landmarks(msg, "world_landmarks", lim.max_world_landmark)
+            lm = self._landmarks(raw_lm, "landmarks", lim.max_image_landmark)
+            wlm = self._landmarks(raw_wlm, "world_landmarks", lim.max_world_landmark)
         except _Reject as rej:
             lm = wlm = None
+            raw_lm = raw_wlm = None
             hand_dropped, detail = DropReason.BAD_LANDMARKS, rej.detail
 
         if conn != self._prev_conn:
             self._prev_conn = conn
             self._prev_landmarks = (None, None)
-        plm, pwlm = self._prev_landmarks
-        new = (lm is not None or wlm is not None) and not (
-            _same(lm, plm) and _same(wlm, pwlm)
-        )
-        self._prev_landmarks = (lm, wlm)
+        # the app repeats the last detection verbatim: compare the decoded lists
+        new = (lm is not None or wlm is not None) and self._prev_landmarks != (raw_lm, raw_wlm)
+        self._prev_landmarks = (raw_lm, raw_wlm)
 
         self._seq += 1
         sample = Sample(
@@ -338,7 +370,7 @@ class FrameParser:
             seq=self._seq,
             conn=conn,
             rotation=_readonly(R),
-            position=_readonly(p),
+            position=_readonly(np.array(pl)),
             toggle=toggle,
             button=button,
             button_secondary=button2,
@@ -351,20 +383,13 @@ class FrameParser:
         return ParseOutcome(sample, None, hand_dropped, detail, msg)
 
     @staticmethod
-    def _landmarks(msg: dict, key: str, bound: float) -> np.ndarray | None:
-        v = msg.get(key)
-        if v is None:
+    def _landmarks(value: object, key: str, bound: float) -> np.ndarray | None:
+        if value is None:
             return None
-        a = _matrix(v, N_LANDMARKS, 3, key)
-        if np.abs(a).max() > bound:
+        flat = _rows(value, N_LANDMARKS, 3, key)
+        if max(map(abs, flat)) > bound:
             raise _Reject(DropReason.BAD_LANDMARKS, f"{key} beyond +-{bound}")
-        return _readonly(a)
-
-
-def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
-    if a is None or b is None:
-        return a is None and b is None
-    return np.array_equal(a, b)
+        return _readonly(np.array(flat).reshape(N_LANDMARKS, 3))
 
 
 @dataclass

@@ -1,0 +1,210 @@
+"""Phone-link latency: frame arrival -> sample available to a waiting thread.
+
+A scripted phone in a separate process (as a real phone is a separate device)
+sends app frames with a hand (about 3 KB each) over loopback, at the app's
+60 Hz and as a 1 kHz flood. In this process a consumer thread blocks in
+``LinkServer.wait_for_sample`` and stamps each wake-up. Reported, median / p99
+/ max over every frame the consumer saw:
+
+- arrival -> available: the link's arrival stamp to the consumer's wake-up
+  (parse, validation, publication, thread hand-off);
+- sent -> available: the phone's send call to the consumer's wake-up
+  (adds loopback and the WebSocket stack).
+
+Baseline, same process, same client: a bare ``websockets`` server that only
+``json.loads`` each frame and notifies the consumer (no validation, no
+policy). The ratio ours / bare shows what validation and safety cost.
+Memory: this process's RSS before and after the flood.
+
+    python benchmarks/bench_link.py [--quick] [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import psutil
+
+from teledex_rt.link import LinkConfig, LinkServer
+
+CLIENT = r"""
+import json, sys, time
+import numpy as np
+from teledex_rt.link.phone import ScriptedPhone, app_frame
+from teledex_rt.link.synth import bundled_hand
+port, rate, n = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
+hand = bundled_hand()
+frames = []
+for i in range(n):
+    w = hand[(i // 3) % len(hand)]
+    frames.append(json.dumps(app_frame(np.eye(3), [i * 1e-6, 0.0, 0.0], button=True, world_landmarks=w,
+                                       landmarks=w + 0.5)))
+sent = []
+with ScriptedPhone(f"ws://127.0.0.1:{port}/") as phone:
+    time.sleep(0.2)
+    t0 = time.perf_counter()
+    for i, f in enumerate(frames):
+        d = t0 + i / rate - time.perf_counter()
+        if d > 0:
+            time.sleep(d)
+        sent.append(time.monotonic())
+        phone.send(f)
+    time.sleep(0.3)
+print(json.dumps(sent))
+"""
+
+
+class _Bare:
+    """Baseline: websockets + json.loads + notify, nothing else."""
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.latest: tuple[int, float] | None = None
+        self.seq = 0
+        self.port = 0
+        self._ready = threading.Event()
+        self._stop: asyncio.Event | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    def start(self) -> int:
+        threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True).start()
+        self._ready.wait(5)
+        return self.port
+
+    async def _main(self) -> None:
+        from websockets.asyncio.server import serve
+
+        self._loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+
+        async def handler(ws):
+            async for message in ws:
+                t = time.monotonic()
+                json.loads(message)
+                with self.cond:
+                    self.seq += 1
+                    self.latest = (self.seq, t)
+                    self.cond.notify_all()
+
+        async with serve(handler, "127.0.0.1", 0, compression=None) as server:
+            self.port = server.sockets[0].getsockname()[1]
+            self._ready.set()
+            await self._stop.wait()
+
+    def wait(self, after: int, timeout: float):
+        with self.cond:
+            ok = self.cond.wait_for(lambda: self.latest is not None and self.latest[0] > after, timeout)
+            return self.latest if ok else None
+
+    def stop(self) -> None:
+        if self._loop is not None and self._stop is not None:
+            self._loop.call_soon_threadsafe(self._stop.set)
+
+
+def _run(kind: str, rate: float, n: int) -> dict:
+    if kind == "ours":
+        link = LinkServer(LinkConfig(host="127.0.0.1", port=0))
+        port = link.start()
+        origin = link.clock_origin
+
+        def wait(after: int):
+            s = link.wait_for_sample(after, 2.0)
+            return None if s is None else (s.seq, origin + s.t)
+
+        stop = link.stop
+    else:
+        bare = _Bare()
+        port = bare.start()
+
+        def wait(after: int):
+            return bare.wait(after, 2.0)
+
+        stop = bare.stop
+    seen: list[tuple[int, float, float]] = []  # seq, arrival, available
+
+    def consume() -> None:
+        last = 0
+        while last < n:
+            got = wait(last)
+            if got is None:
+                break
+            now = time.monotonic()
+            seen.append((got[0], got[1], now))
+            last = got[0]
+
+    rss0 = psutil.Process().memory_info().rss
+    th = threading.Thread(target=consume)
+    th.start()
+    out = subprocess.run([sys.executable, "-c", CLIENT, str(port), str(rate), str(n)], capture_output=True,
+                         text=True, timeout=600, env=dict(os.environ, PYTHONHASHSEED="0"))
+    th.join(5)
+    stop()
+    rss1 = psutil.Process().memory_info().rss
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr)
+    sent = json.loads(out.stdout.strip().splitlines()[-1])
+    seq = np.array([s for s, _, _ in seen])
+    arr = np.array([a for _, a, _ in seen])
+    avail = np.array([v for _, _, v in seen])
+    a2v = (avail - arr) * 1e6
+    s2v = (avail - np.array(sent)[seq - 1]) * 1e6
+    return {
+        "kind": kind,
+        "rate_hz": rate,
+        "frames_sent": n,
+        "frames_taken": int(seq.max()) if len(seq) else 0,
+        "consumer_wakeups": len(seen),
+        "arrival_to_available_us": _stats(a2v),
+        "sent_to_available_us": _stats(s2v),
+        "rss_growth_mb": (rss1 - rss0) / 1e6,
+    }
+
+
+def _stats(x: np.ndarray) -> dict:
+    return {"median": float(np.median(x)), "p99": float(np.percentile(x, 99)), "max": float(x.max()), "n": len(x)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer frames (CI)")
+    ap.add_argument("--json", help="write the results here")
+    args = ap.parse_args()
+    n60, nflood = (300, 2000) if args.quick else (1800, 10000)
+    # warm-up (imports, first connection)
+    _run("ours", 200.0, 100)
+    results = []
+    for rate, n in ((60.0, n60), (1000.0, nflood)):
+        for kind in ("bare", "ours"):
+            results.append(_run(kind, rate, n))
+    rows = ["| stream | server | frames sent / taken / consumer wake-ups | arrival->available median / p99 / max [us] "
+            "| sent->available median / p99 / max [us] | RSS growth [MB] |", "|---|---|---|---|---|---|"]
+    for r in results:
+        a, s = r["arrival_to_available_us"], r["sent_to_available_us"]
+        rows.append(
+            f"| {r['rate_hz']:.0f} Hz | {r['kind']} | {r['frames_sent']} / {r['frames_taken']} / {r['consumer_wakeups']} "
+            f"| {a['median']:.0f} / {a['p99']:.0f} / {a['max']:.0f} | {s['median']:.0f} / {s['p99']:.0f} / "
+            f"{s['max']:.0f} | {r['rss_growth_mb']:+.1f} |"
+        )
+    for rate in (60.0, 1000.0):
+        ours = next(r for r in results if r["kind"] == "ours" and r["rate_hz"] == rate)
+        bare = next(r for r in results if r["kind"] == "bare" and r["rate_hz"] == rate)
+        ratio_a = ours["sent_to_available_us"]["p99"] / bare["sent_to_available_us"]["p99"]
+        ratio_m = ours["sent_to_available_us"]["median"] / bare["sent_to_available_us"]["median"]
+        rows.append(f"\n{rate:.0f} Hz: sent->available ours / bare websockets: median x{ratio_m:.2f}, p99 x{ratio_a:.2f}")
+    print("\n".join(rows))
+    print(f"\nmachine: {os.cpu_count()} cores, Python {sys.version.split()[0]}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

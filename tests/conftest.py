@@ -1,0 +1,84 @@
+"""Shared fixtures: a real link on loopback and real WebSocket phones."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from teledex_rt.link import LinkConfig, LinkServer
+from teledex_rt.link.phone import ScriptedPhone, app_frame
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+SHARED_DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(pred, timeout: float = 3.0, period: float = 0.005) -> bool:
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(period)
+    return pred()
+
+
+@pytest.fixture
+def make_link():
+    links = []
+
+    def make(**kw) -> LinkServer:
+        kw.setdefault("host", "127.0.0.1")
+        kw.setdefault("port", 0)
+        link = LinkServer(LinkConfig(**kw))
+        link.start()
+        links.append(link)
+        return link
+
+    yield make
+    for link in links:
+        link.stop()
+
+
+@pytest.fixture
+def link(make_link) -> LinkServer:
+    return make_link()
+
+
+@pytest.fixture
+def make_phone():
+    phones = []
+
+    def make(port: int, **kw) -> ScriptedPhone:
+        phone = ScriptedPhone(f"ws://127.0.0.1:{port}/", **kw).connect()
+        phones.append(phone)
+        return phone
+
+    yield make
+    for p in phones:
+        p.close()
+
+
+@pytest.fixture(scope="session")
+def hand_world() -> np.ndarray:
+    return np.load(os.path.join(SHARED_DATA, "human_hand_world_landmarks.npy"))
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def frame(i: int = 0, **kw) -> dict:
+    """A valid app frame whose content encodes i (position x = i mm, yaw = i mrad)."""
+    kw.setdefault("button", True)
+    return app_frame(rot_z(i * 1e-3), [i * 1e-3, 0.01, -0.02], **kw)

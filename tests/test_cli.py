@@ -1,0 +1,64 @@
+"""`teledex-rt serve` and `teledex-rt trace`, run as a user would, against a real phone."""
+
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from conftest import free_port, frame
+from test_examples import _connect
+
+CLI = [sys.executable, "-m", "teledex_rt.cli"]
+
+
+def test_serve_shows_the_qr_status_and_captures_a_trace(tmp_path, hand_world):
+    port = free_port()
+    cap = tmp_path / "cap.jsonl"
+    proc = subprocess.Popen(
+        CLI + ["serve", "--host", "127.0.0.1", "--port", str(port), "--capture", str(cap), "--duration", "3",
+               "--status-every", "0.5"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        phone = _connect(port)
+        phone.play([frame(i, world_landmarks=hand_world[i]) for i in range(60)], rate=60)
+        phone.send("not json")
+        time.sleep(0.6)
+        phone.close()
+        out, _ = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out
+    assert f"127.0.0.1:{port}" in out
+    assert "\u2588" in out or "\u2580" in out  # the QR code
+    status = [x for x in out.splitlines() if x.startswith("peer 127.0.0.1:")]
+    assert status, out
+    assert "fps" in status[-1] and "drops: not_json=1" in status[-1] and "hand: yes" in status[-1]
+    assert "stopped. 60 frames taken" in out
+    r = subprocess.run(CLI + ["trace", str(cap)], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stderr
+    assert "60 samples" in r.stdout and "60 with a hand" in r.stdout and "not_json" in r.stdout
+
+
+def test_serve_on_a_busy_port_is_a_clear_error_or_takes_the_next_port():
+    port = free_port()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))
+        s.listen()
+        r = subprocess.run(CLI + ["serve", "--host", "127.0.0.1", "--port", str(port), "--duration", "0.1"],
+                           capture_output=True, text=True, timeout=30)
+        assert r.returncode == 2
+        assert f"port {port}" in r.stderr and f"pid {os.getpid()}" in r.stderr and "--next-free-port" in r.stderr
+        r = subprocess.run(CLI + ["serve", "--host", "127.0.0.1", "--port", str(port), "--next-free-port",
+                                  "--no-qr", "--duration", "0.1"], capture_output=True, text=True, timeout=30)
+        assert r.returncode == 0, r.stderr
+        assert f"port {port} is busy: listening on port" in r.stdout
+
+
+def test_bad_config_on_the_command_line_names_the_field():
+    r = subprocess.run(CLI + ["serve", "--port", "0", "--stale-after", "-1"], capture_output=True, text=True,
+                       timeout=30)
+    assert r.returncode == 2 and "link.stale_after" in r.stderr and "allowed" in r.stderr

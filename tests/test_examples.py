@@ -1,0 +1,62 @@
+"""The examples run, headless, against a scripted phone (as CI runs them)."""
+
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import free_port
+from teledex_rt.link.phone import ScriptedPhone, app_frame
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _connect(port: int, timeout: float = 20.0) -> ScriptedPhone:
+    t_end = time.monotonic() + timeout
+    while True:
+        try:
+            return ScriptedPhone(f"ws://127.0.0.1:{port}/", open_timeout=1).connect()
+        except OSError:
+            if time.monotonic() > t_end:
+                raise
+            time.sleep(0.1)
+
+
+def test_teledex_style_mocap_script_follows_the_phone():
+    src = open(os.path.join(ROOT, "examples", "mocap_follow.py")).read()
+    assert "import teledex_rt as teledex  # was: import teledex" in src
+    port = free_port()
+    env = dict(os.environ, MUJOCO_GL="egl")
+    env.pop("DISPLAY", None)
+    proc = subprocess.Popen(
+        [sys.executable, os.path.join(ROOT, "examples", "mocap_follow.py"), "--port", str(port),
+         "--seconds", "4", "--headless"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+    )
+    try:
+        phone = _connect(port)
+        with phone:
+            phone.play([app_frame(np.eye(3), [0.002 * i, -0.001 * i, 0.1]) for i in range(60)], rate=60)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out
+    assert f":{port}" in out  # the pairing text was printed
+    line = [x for x in out.splitlines() if x.startswith("final eef_target position:")][-1]
+    pos = np.array([float(v) for v in line.split(":")[1].split()])
+    np.testing.assert_allclose(pos, [0.118, -0.059, 0.6], atol=1e-6)
+
+
+@pytest.mark.parametrize("speed", [4.0])
+def test_demo_command_runs_headless_and_writes_its_pictures(tmp_path, speed):
+    env = dict(os.environ, MUJOCO_GL="egl")
+    env.pop("DISPLAY", None)
+    r = subprocess.run([sys.executable, "-m", "teledex_rt.cli", "demo", "--speed", str(speed), "--out",
+                        str(tmp_path)], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "frames sent 684, taken 684" in r.stdout
+    for name in ("demo_link.png", "demo_scene.png"):
+        assert (tmp_path / name).stat().st_size > 10_000

@@ -1,0 +1,266 @@
+"""The live link, driven by real WebSocket clients on loopback."""
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+
+from conftest import frame, free_port, wait_until
+from teledex_rt import ConfigError, LinkConfig, LinkServer, PortInUseError
+from teledex_rt.link import LinkListener
+from teledex_rt.link.phone import ScriptedPhone
+
+
+def test_app_stream_with_hand_is_published(link, make_phone, hand_world):
+    phone = make_phone(link.port)
+    for i in range(30):
+        w = hand_world[i // 3]  # a detection every third pose frame, repeated in between
+        phone.send(frame(i, world_landmarks=w, landmarks=w + 0.5))
+    s = link.wait_for_sample(29, timeout=3)
+    assert s is not None and s.seq == 30
+    np.testing.assert_allclose(s.position, [0.029, 0.01, -0.02])
+    np.testing.assert_array_equal(s.world_landmarks, hand_world[9])
+    assert s.landmarks_new is False  # frame 29 repeats the detection of frame 27
+    st = link.status()
+    assert st.connected and st.hand and st.accepted == 30 and st.drops == {}
+    assert st.peer.startswith("127.0.0.1:")
+
+
+def test_every_kind_of_bad_frame_is_dropped_counted_and_the_connection_survives(link, make_phone):
+    phone = make_phone(link.port)
+    bad = [
+        "not json",
+        "[1, 2]",
+        json.dumps({"position": [0, 0, 0]}),
+        json.dumps({"rotation": [[1, 0, 0]], "position": [0, 0, 0]}),
+        '{"rotation": [[1,0,0],[0,1,0],[0,0,1]], "position": [NaN, 0, 0]}',
+        '{"rotation": [[1,0,0],[0,1,0],[0,0,1]], "position": [1e999, 0, 0]}',
+        json.dumps({"rotation": (2 * np.eye(3)).tolist(), "position": [0, 0, 0]}),
+        json.dumps({"rotation": np.eye(3).tolist(), "position": [50, 0, 0]}),
+        b"\x00binary",
+    ]
+    for i, b in enumerate(bad):
+        phone.send(frame(i))
+        phone.send(b)
+    msg = frame(100)
+    msg["world_landmarks"] = [[0, 0, 0]] * 5
+    phone.send(msg)
+    assert link.wait_for_sample(len(bad), timeout=3) is not None
+    st = link.status()
+    assert st.connected and not phone.closed
+    assert st.drops == {
+        "not_json": 2, "not_object": 1, "missing_field": 1, "bad_shape": 1, "non_finite": 1,
+        "not_rotation": 1, "position_range": 1, "binary": 1, "bad_landmarks": 1,
+    }
+    assert st.accepted == len(bad) + 1
+    s = link.latest()
+    assert s.world_landmarks is None and s.position[0] == pytest.approx(0.1)  # pose kept
+
+
+def test_oversized_frame_closes_that_connection_not_the_server(link, make_phone):
+    phone = make_phone(link.port)
+    phone.send(frame(1))
+    assert link.wait_for_sample(0, 2)
+    phone.send("x" * 200_000)
+    assert phone.wait_closed(3)
+    assert phone.close_code == 1009
+    assert wait_until(lambda: not link.connected)
+    assert link.status().drops.get("oversize") == 1
+    again = make_phone(link.port)  # the server still serves
+    again.send(frame(2))
+    assert link.wait_for_sample(1, 2).conn == 2
+
+
+def test_second_phone_is_refused_with_a_reason_and_never_steers(link, make_phone):
+    first = make_phone(link.port)
+    first.send(frame(1))
+    assert link.wait_for_sample(0, 2)
+    second = make_phone(link.port)
+    second.send(frame(999))
+    assert second.wait_closed(3)
+    assert second.close_code == 1008
+    assert "another phone is in control" in second.close_reason
+    first.send(frame(2))
+    s = link.wait_for_sample(1, 2)
+    assert s.position[0] == pytest.approx(0.002) and s.conn == 1
+    assert link.status().refused == 1
+
+
+def test_second_phone_as_observer_is_kept_and_ignored(make_link, make_phone):
+    link = make_link(second_phone="observe")
+    first = make_phone(link.port)
+    first.send(frame(1))
+    assert link.wait_for_sample(0, 2)
+    obs = make_phone(link.port)
+    for i in range(5):
+        obs.send(frame(500 + i))
+    assert wait_until(lambda: link.status().drops.get("observer") == 5)
+    assert link.latest().position[0] == pytest.approx(0.001)
+    assert link.status().observers == 1 and not obs.closed
+    # the observer is not promoted when the controller leaves
+    first.close()
+    assert wait_until(lambda: not link.connected)
+    obs.send(frame(600))
+    time.sleep(0.1)
+    assert link.latest().position[0] == pytest.approx(0.001)
+
+
+def test_disconnect_and_reconnect_are_reported_and_renumbered(link, make_phone):
+    events = []
+
+    class L(LinkListener):
+        def on_connect(self, peer, conn):
+            events.append(("connect", conn))
+
+        def on_disconnect(self, peer, conn, code):
+            events.append(("disconnect", conn, code))
+
+        def on_stale(self, age):
+            events.append(("stale",))
+
+    link.add_listener(L())
+    for n in (1, 2):
+        p = make_phone(link.port)
+        p.send(frame(n))
+        assert link.wait_for_sample(n - 1, 2).conn == n
+        p.close()
+        assert wait_until(lambda: not link.connected)
+    assert wait_until(lambda: len(events) >= 6)
+    assert events == [("connect", 1), ("disconnect", 1, 1000), ("stale",),
+                      ("connect", 2), ("disconnect", 2, 1000), ("stale",)]
+    assert link.is_stale()
+
+
+def test_watchdog_flags_a_quiet_phone_stale_then_fresh(make_link, make_phone):
+    link = make_link(stale_after=0.1)
+    seen = []
+
+    class L(LinkListener):
+        def on_stale(self, age):
+            seen.append(("stale", age))
+
+        def on_fresh(self, sample):
+            seen.append(("fresh", sample.seq))
+
+    link.add_listener(L())
+    phone = make_phone(link.port)
+    phone.send(frame(1))
+    assert link.wait_for_sample(0, 2)
+    assert not link.is_stale()
+    assert wait_until(lambda: any(k == "stale" for k, _ in seen), timeout=2)
+    assert link.is_stale() and link.status().stale
+    assert seen[-1][1] > 0.1  # the gap it saw [s]
+    phone.send(frame(2))
+    assert wait_until(lambda: seen[-1] == ("fresh", 2))
+    assert not link.is_stale()
+
+
+def test_busy_port_raises_naming_the_port_and_the_holder_and_kills_nobody():
+    port = free_port()
+    holder = subprocess.Popen(
+        [sys.executable, "-c",
+         f"import socket,time; s=socket.socket(); s.bind(('127.0.0.1',{port})); s.listen(); "
+         "print('ok', flush=True); time.sleep(30)"],
+        stdout=subprocess.PIPE, text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "ok"
+        link = LinkServer(LinkConfig(host="127.0.0.1", port=port))
+        with pytest.raises(PortInUseError) as e:
+            link.start()
+        msg = str(e.value)
+        assert f"port {port}" in msg and f"pid {holder.pid}" in msg
+        assert e.value.port == port
+        assert holder.poll() is None  # still alive
+        nxt = LinkServer(LinkConfig(host="127.0.0.1", port=port, next_free_port=True))
+        try:
+            got = nxt.start()
+            assert got != port and port < got <= port + 20
+        finally:
+            nxt.stop()
+        assert holder.poll() is None
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_stop_is_prompt_and_frees_the_port(make_phone):
+    port = free_port()
+    link = LinkServer(LinkConfig(host="127.0.0.1", port=port))
+    link.start()
+    phone = make_phone(port)
+    phone.send(frame(1))
+    assert link.wait_for_sample(0, 2)
+    t = time.monotonic()
+    link.stop()
+    assert time.monotonic() - t < 2.0
+    assert phone.wait_closed(2) and phone.close_code == 1001
+    link.stop()  # idempotent
+    again = LinkServer(LinkConfig(host="127.0.0.1", port=port))  # a restarted script gets the port back
+    assert again.start() == port
+    again.stop()
+
+
+def test_browser_pages_are_refused(link):
+    # a web page in the operator's browser always sends an Origin header
+    with pytest.raises(InvalidStatus) as e:
+        ScriptedPhone(f"ws://127.0.0.1:{link.port}/", origin="http://evil.example").connect()
+    assert e.value.response.status_code == 403
+    assert not link.connected
+
+
+def test_allow_list_refuses_other_addresses(make_link):
+    link = make_link(allow=("10.1.2.0/24",))
+    with pytest.raises(InvalidStatus) as e:
+        connect(f"ws://127.0.0.1:{link.port}/", proxy=None, open_timeout=2)
+    assert e.value.response.status_code == 403
+    assert link.status().refused == 1
+    ok = make_link(allow=("127.0.0.1",))
+    with connect(f"ws://127.0.0.1:{ok.port}/", proxy=None) as ws:
+        ws.send(json.dumps(frame(1)))
+        assert ok.wait_for_sample(0, 2) is not None
+
+
+def test_vibrate_sends_the_apps_json_to_the_controlling_phone(link, make_phone):
+    assert link.vibrate(0.2, 0.5, 0.7) is False  # nobody connected
+    phone = make_phone(link.port)
+    phone.send(frame(1))
+    assert link.wait_for_sample(0, 2)
+    assert link.vibrate(0.2, 0.5, 0.7) is True
+    got = phone.wait_received(1)
+    assert got == [{"vibrate": True, "duration": 0.2, "intensity": 0.5, "sharpness": 0.7}]
+    with pytest.raises(ConfigError, match="vibrate.intensity"):
+        link.vibrate(0.1, 1.5, 0.5)
+    with pytest.raises(ConfigError, match="vibrate.duration"):
+        link.vibrate(float("nan"))
+
+
+def test_config_errors_name_the_field_and_range():
+    for kw, field in [({"port": 70000}, "link.port"), ({"stale_after": 0.0}, "link.stale_after"),
+                      ({"second_phone": "share"}, "link.second_phone"), ({"allow": ("not-an-ip",)}, "link.allow")]:
+        with pytest.raises(ConfigError) as e:
+            LinkConfig(**kw)
+        assert field in str(e.value) and "allowed" in str(e.value)
+
+
+def test_flood_is_latest_wins_and_memory_flat(link, make_phone):
+    import tracemalloc
+
+    phone = make_phone(link.port)
+    phone.send(frame(0))
+    assert link.wait_for_sample(0, 2)
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    for i in range(1, 3001):
+        phone.send(frame(i))
+    s = link.wait_for_sample(2999, timeout=10)
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    assert s.seq == 3001 and s.position[0] == pytest.approx(3.0)
+    grown = sum(d.size_diff for d in after.compare_to(before, "filename"))
+    assert grown < 2_000_000  # 3000 frames did not pile up (~3 KB each would be 9 MB)

@@ -1,0 +1,99 @@
+"""Capture and replay: read_trace yields the very samples the live link produced."""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import frame, wait_until
+from teledex_rt import TraceError, read_trace
+from teledex_rt.link import LinkEvent, LinkListener
+from teledex_rt.link.synth import StreamSpec, synthetic_stream, write_trace
+
+
+def _same(a, b):
+    assert (a.t, a.seq, a.conn, a.peer, a.toggle, a.button, a.button_secondary, a.landmarks_new) == (
+        b.t, b.seq, b.conn, b.peer, b.toggle, b.button, b.button_secondary, b.landmarks_new)
+    np.testing.assert_array_equal(a.rotation, b.rotation)
+    np.testing.assert_array_equal(a.position, b.position)
+    for x, y in [(a.landmarks, b.landmarks), (a.world_landmarks, b.world_landmarks),
+                 (a.finger_angles, b.finger_angles)]:
+        assert (x is None) == (y is None)
+        if x is not None:
+            np.testing.assert_array_equal(x, y)
+
+
+def test_capture_then_read_trace_gives_the_live_samples(make_link, make_phone, tmp_path, hand_world):
+    path = tmp_path / "cap.jsonl"
+    link = make_link(capture=str(path))
+    live = []
+
+    class L(LinkListener):
+        def on_sample(self, s):
+            live.append(s)
+
+    link.add_listener(L())
+    for conn in range(2):  # a disconnect and a reconnect
+        phone = make_phone(link.port)
+        for i in range(20):
+            w = hand_world[i // 3]
+            msg = frame(i, world_landmarks=w, landmarks=w + 0.5) if i % 5 else frame(i)
+            phone.send(msg)
+            if i == 7:
+                phone.send("garbage")
+                phone.send('{"rotation": [[1,0,0],[0,1,0],[0,0,1]], "position": [1e999, 0, 0]}')
+                phone.send(b"\x01\x02")
+                phone.send(json.dumps({"rotation": np.eye(3).tolist(), "position": [0, 0, 0],
+                                       "world_landmarks": [[1, 2]]}))
+        assert link.wait_for_sample(21 * (conn + 1) - 1, 3)  # 20 frames + the one whose hand was dropped
+        phone.close()
+        assert wait_until(lambda: not link.connected)
+    live_drops = link.status().drops
+    link.stop()
+    lines = [json.loads(x) for x in path.read_text().splitlines()]
+    assert lines[0]["event"] == "connect" and lines[-1]["event"] == "disconnect"
+    assert any("raw" in x for x in lines) and any("binary" in x for x in lines)
+    assert all(a["t"] <= b["t"] for a, b in zip(lines, lines[1:]))
+    reader = read_trace(path)
+    replayed = list(reader)
+    assert len(replayed) == len(live) == 42
+    for a, b in zip(live, replayed):
+        _same(a, b)
+    assert reader.drops.snapshot() == live_drops
+    # twice the same
+    again = list(read_trace(path))
+    for a, b in zip(replayed, again):
+        _same(a, b)
+    ev = [x for x in read_trace(path, events=True) if isinstance(x, LinkEvent)]
+    assert [(e.kind, e.conn) for e in ev] == [("connect", 1), ("disconnect", 1), ("connect", 2), ("disconnect", 2)]
+
+
+def test_cut_off_last_line_is_tolerated_but_a_bad_line_is_an_error(tmp_path):
+    p = tmp_path / "t.jsonl"
+    write_trace(synthetic_stream(StreamSpec(duration=0.5, hand=False)), p)
+    text = p.read_text()
+    p.write_text(text + '{"t": 9.0, "msg": {"rot')  # a killed writer
+    assert len(list(read_trace(p))) == 30
+    lines = text.splitlines()
+    lines.insert(3, "this is not json")
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(TraceError, match=r"t.jsonl:4"):
+        list(read_trace(p))
+    with pytest.raises(TraceError, match="does not exist"):
+        read_trace(tmp_path / "missing.jsonl")
+
+
+def test_bundled_trace_is_a_realistic_session():
+    from teledex_rt.link.synth import bundled_trace
+
+    items = list(read_trace(bundled_trace(), events=True))
+    samples = [s for s in items if not isinstance(s, LinkEvent)]
+    t = np.array([s.t for s in samples])
+    assert 11.5 < t[-1] - t[0] < 12.5
+    gaps = np.diff(t)
+    assert np.median(gaps) == pytest.approx(1 / 60, rel=0.01)
+    assert gaps.max() > 0.5  # the dropout
+    fresh = sum(s.landmarks_new for s in samples)
+    assert fresh / (t[-1] - t[0]) == pytest.approx(20, rel=0.1)  # ~20 Hz detections
+    steps = np.linalg.norm(np.diff([s.position for s in samples], axis=0), axis=1)
+    assert steps.max() > 0.2  # the relocalisation jump
