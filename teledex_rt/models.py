@@ -1,0 +1,92 @@
+"""Where robot models come from: the `example-robot-data` package, or any user file.
+
+The package has no Python module: its files sit under
+``cmeel.prefix/share/example-robot-data/`` in site-packages, and URDFs refer to
+meshes as ``package://example-robot-data/...``, resolved against that ``share``
+folder.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.metadata
+import os
+import re
+
+from .errors import ConfigError, TeledexError
+
+
+class ModelError(TeledexError):
+    """A robot model cannot be found or loaded."""
+
+
+@functools.lru_cache(maxsize=1)
+def share_dir() -> str:
+    """The ``share`` folder that ``package://`` URIs resolve against.
+
+    Raises:
+        ModelError: example-robot-data is not installed (``pip install example-robot-data``).
+    """
+    try:
+        files = importlib.metadata.files("example-robot-data") or []
+    except importlib.metadata.PackageNotFoundError:
+        files = []
+    for f in files:
+        s = str(f)
+        if s.endswith(".urdf") and "/example-robot-data/robots/" in s:
+            path = str(f.locate())
+            return path.split("/example-robot-data/robots/")[0]
+    raise ModelError("the robot models of example-robot-data are not installed: pip install example-robot-data")
+
+
+def robots_dir() -> str:
+    """``<share>/example-robot-data/robots``."""
+    return os.path.join(share_dir(), "example-robot-data", "robots")
+
+
+def resolve_uri(uri: str, base_dir: str | None = None) -> str:
+    """A ``package://pkg/rel`` URI, a ``file://`` URI or a path -> an absolute path."""
+    if uri.startswith("package://"):
+        rest = uri[len("package://"):]
+        return os.path.join(share_dir(), rest)
+    if uri.startswith("file://"):
+        uri = uri[len("file://"):]
+    if not os.path.isabs(uri) and base_dir is not None:
+        uri = os.path.join(base_dir, uri)
+    return os.path.abspath(uri)
+
+
+def find_model(source: str, base_dir: str | None = None) -> str:
+    """Path of a model given as ``"erd:xarm_description/urdf/xarm7.urdf"`` (example-robot-data),
+    ``package://...``, or a path (relative to ``base_dir``).
+
+    Raises:
+        ModelError: the file does not exist.
+    """
+    if source.startswith("erd:"):
+        path = os.path.join(robots_dir(), source[4:])
+    else:
+        path = resolve_uri(source, base_dir)
+    if not os.path.isfile(path):
+        hint = ""
+        if source.startswith("erd:"):
+            avail = sorted(d for d in os.listdir(robots_dir()) if d.endswith("_description"))
+            hint = f"; example-robot-data has: {', '.join(avail)}"
+        raise ModelError(f"robot model {source!r} not found (looked at {path}){hint}")
+    return path
+
+
+_PKG = re.compile(r'filename="package://([^"]+)"')
+
+
+def urdf_with_absolute_meshes(path: str) -> str:
+    """The URDF's text with every ``package://`` mesh path made absolute."""
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    return _PKG.sub(lambda m: f'filename="{os.path.join(share_dir(), m.group(1))}"', text)
+
+
+def check_model_path(field: str, value: object) -> str:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(field, value, 'a path, "package://..." or "erd:<robot>_description/urdf/<file>.urdf"')
+    return value
