@@ -1,7 +1,9 @@
 """The ``teledex-rt`` command.
 
     teledex-rt serve [--host H] [--port P] [--capture FILE.jsonl]   the phone link alone, with QR and status
-    teledex-rt demo [--speed X] [--out DIR]                          bundled stream -> link -> MuJoCo, headless
+    teledex-rt sim --robot xarm7                                     phone -> pipeline -> MuJoCo
+    teledex-rt replay TRACE --robot xarm7 --out TICKS.jsonl          the pipeline on trace time
+    teledex-rt demo [--robot R] [--link] [--out DIR]                 bundled stream -> pipeline -> MuJoCo, headless
     teledex-rt trace FILE.jsonl                                      what a trace holds
 """
 
@@ -105,14 +107,119 @@ def cmd_trace(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
+def _headless_gl() -> None:
     if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
         os.environ["MUJOCO_GL"] = "egl"
-    from .demo import run_link_demo
 
-    summary = run_link_demo(out_dir=args.out, speed=args.speed, render=not args.no_render)
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    _headless_gl()
+    if args.link:
+        from .demo import run_link_demo
+
+        summary = run_link_demo(out_dir=args.out, speed=args.speed, render=not args.no_render)
+    else:
+        from .demo import run_arm_demo
+
+        summary = run_arm_demo(out_dir=args.out, robot=args.robot, render=not args.no_render)
     print(summary.text())
     return 0 if summary.ok else 1
+
+
+def _pipeline(args: argparse.Namespace):
+    from .config import ControllerConfig
+    from .filter import FilterConfig
+    from .pipeline import Pipeline
+
+    return Pipeline(ControllerConfig.load(args.robot), FilterConfig.load(args.filter), rate=args.rate)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from .link.trace import read_trace
+
+    _headless_gl()
+    pipe = _pipeline(args)
+    robot = None
+    if not args.no_sim:
+        from .sim import sim_robot
+
+        robot = sim_robot(pipe.config, pipe.dt)
+    from .loop import replay
+
+    items = list(read_trace(args.trace, events=True))
+    times = []
+    n = 0
+    with open(args.out, "w", encoding="utf-8") as f:
+        for tick in replay(items, pipe, robot=robot, tail=args.tail):
+            f.write(json.dumps(tick.to_json(), separators=(",", ":")) + "\n")
+            times.append(tick.timings.total)
+            n += 1
+    c = pipe.counters
+    tt = np.array(times or [0.0]) * 1e6
+    print(f"{n} ticks at {pipe.rate:.0f} Hz written to {args.out}; engaged {c.engagements}x, holds {c.holds or 'none'},"
+          f" jumps gated {c.jumps}, IK fallbacks {c.ik_fallbacks}; tick median {np.median(tt):.0f} us,"
+          f" p99 {np.percentile(tt, 99):.0f} us", file=sys.stderr)
+    if robot is not None:
+        robot.disconnect()
+    return 0
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    """Live: phone -> link -> pipeline -> MuJoCo (viewer with a display, else headless)."""
+    from .link.net import pairing_address
+    from .link.server import LinkConfig, LinkServer
+    from .loop import ControlLoop, LinkFeed
+    from .session import pairing_text
+    from .sim import sim_robot
+
+    headless = args.headless or not os.environ.get("DISPLAY")
+    if headless:
+        _headless_gl()
+    pipe = _pipeline(args)
+    robot = sim_robot(pipe.config, pipe.dt)
+    link = LinkServer(LinkConfig(host=args.host, port=args.port, stale_after=pipe.config.supervisor.stale_after,
+                                 second_phone=args.second_phone, allow=tuple(args.allow),
+                                 next_free_port=args.next_free_port, capture=args.capture))
+    feed = link.add_listener(LinkFeed())
+    port = link.start()
+    print(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {args.host}:{port}")
+    print(f"robot {pipe.config.name} at {pipe.rate:.0f} Hz; hold the app's button to move it "
+          f"(enable: {pipe.config.supervisor.enable})", flush=True)
+    loop = ControlLoop(pipe, feed, robot, clock=link.now)
+    signal.signal(signal.SIGINT, lambda *_: loop.stop_event.set())
+    signal.signal(signal.SIGTERM, lambda *_: loop.stop_event.set())
+    viewer = None
+    if not headless:
+        import mujoco.viewer
+
+        viewer = mujoco.viewer.launch_passive(robot.model, robot.data)
+    last = [0.0]
+
+    def on_tick(tick):
+        if tick.target_pos is not None:
+            robot.set_target(tick.target_pos, tick.ee_quat)
+        if viewer is not None and tick.t - last[0] > 1 / 60:
+            viewer.sync()
+            last[0] = tick.t
+        if tick.t - last[0] > 1.0 and viewer is None:
+            last[0] = tick.t
+            sys.stdout.write(f"\r{tick.status.value:<8} {tick.reason:<18} | {link.status().line()}")
+            sys.stdout.flush()
+
+    try:
+        stats = loop.run(duration=args.duration or None, on_tick=on_tick)
+    finally:
+        link.stop()
+        robot.disconnect()
+        if viewer is not None:
+            viewer.close()
+    st = stats.summary()
+    print(f"\n{st['ticks']} ticks, {st['misses']} deadline misses, period p99 {st['period_p99_s'] * 1e3:.2f} ms")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -128,11 +235,36 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--status-every", type=float, default=5.0, help="status period [s] when not on a terminal")
     s.set_defaults(func=cmd_serve)
 
-    d = sub.add_parser("demo", help="bundled phone stream -> link -> MuJoCo, headless; writes a plot")
-    d.add_argument("--speed", type=float, default=1.0, help="playback speed of the bundled 12 s stream")
+    d = sub.add_parser("demo", help="the embedded default: bundled phone stream -> pipeline -> MuJoCo, headless")
+    d.add_argument("--robot", default="xarm7", help="controller name or .toml path (default xarm7)")
+    d.add_argument("--link", action="store_true",
+                   help="instead: the stream over a loopback WebSocket into the teledex-compatible Session API")
+    d.add_argument("--speed", type=float, default=1.0, help="--link: playback speed of the bundled 12 s stream")
     d.add_argument("--out", default="demo-out", help="folder for the plot and the rendered frame")
     d.add_argument("--no-render", action="store_true", help="skip the MuJoCo camera frame")
     d.set_defaults(func=cmd_demo)
+
+    def pipeline_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--robot", default="xarm7", help="controller name (controllers/) or .toml path")
+        p.add_argument("--filter", default="default", help="filter preset (filters/) or .toml path")
+        p.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default: the controller's)")
+
+    r = sub.add_parser("replay", help="run a trace through the pipeline on trace time; one JSON line per tick")
+    r.add_argument("trace")
+    pipeline_args(r)
+    r.add_argument("--out", required=True, help="TICKS.jsonl to write (bit-identical on every run)")
+    r.add_argument("--tail", type=float, default=1.0, help="seconds ticked after the trace ends")
+    r.add_argument("--no-sim", action="store_true", help="do not step a MuJoCo robot alongside")
+    r.set_defaults(func=cmd_replay)
+
+    m = sub.add_parser("sim", help="live: phone -> pipeline -> MuJoCo (viewer with a display, else headless)")
+    _link_args(m)
+    pipeline_args(m)
+    m.add_argument("--capture", metavar="FILE.jsonl", help="also record the raw stream")
+    m.add_argument("--headless", action="store_true")
+    m.add_argument("--no-qr", action="store_true")
+    m.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
+    m.set_defaults(func=cmd_sim)
 
     t = sub.add_parser("trace", help="summarise a trace file")
     t.add_argument("trace")

@@ -194,3 +194,139 @@ def _render(path: str, model, data) -> str:
         r.update_scene(data, camera=cam)
         Image.fromarray(r.render()).save(path)
     return path
+
+
+# ----------------------------------------------------------------------------- the arm pipeline demo
+@dataclass
+class ArmDemoSummary:
+    """What the pipeline did with the bundled stream."""
+
+    robot: str = ""
+    ticks: int = 0
+    rate: float = 0.0
+    status_time: dict = field(default_factory=dict)
+    holds: dict = field(default_factory=dict)
+    jumps: int = 0
+    gated: int = 0
+    engagements: int = 0
+    track_err_mm: tuple = (0.0, 0.0, 0.0)
+    sim_err_rad: float = 0.0
+    joint_margin_rad: float = 0.0
+    workspace_margin_mm: float = 0.0
+    tick_us: tuple = (0.0, 0.0)
+    ik_fallbacks: int = 0
+    digest: str = ""
+    files: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.ticks > 0 and self.joint_margin_rad >= 0.0 and self.engagements > 0
+
+    def text(self) -> str:
+        st = ", ".join(f"{k} {v:.1f} s" for k, v in self.status_time.items())
+        holds = ", ".join(f"{k} x{v}" for k, v in self.holds.items()) or "none"
+        lines = [
+            f"teledex-rt demo: bundled phone stream -> filter -> mapping -> ruckig -> IK QP -> MuJoCo {self.robot}"
+            f" at {self.rate:.0f} Hz (trace time)",
+            f"  {self.ticks} ticks: {st}; engaged {self.engagements}x; holds: {holds}",
+            f"  tracking jumps gated: {self.jumps} (samples gated {self.gated}); IK fallbacks {self.ik_fallbacks}",
+            f"  EE vs reference while tracking: median {self.track_err_mm[0]:.2f} mm, p99 {self.track_err_mm[1]:.2f} mm,"
+            f" max {self.track_err_mm[2]:.2f} mm; MuJoCo joints vs command: max {self.sim_err_rad:.4f} rad",
+            f"  closest to a joint limit: {self.joint_margin_rad:.3f} rad; to a workspace wall: "
+            f"{self.workspace_margin_mm:.1f} mm",
+            f"  tick compute (filter excluded): median {self.tick_us[0]:.0f} us, p99 {self.tick_us[1]:.0f} us",
+            f"  command stream digest: {self.digest}",
+        ]
+        lines += [f"  wrote {f}" for f in self.files]
+        return "\n".join(lines)
+
+
+def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool = True,
+                 trace: str | None = None, filter_name: str = "default") -> ArmDemoSummary:
+    """The embedded default: bundled stream through the whole pipeline into headless MuJoCo."""
+    import hashlib
+    import json
+
+    from .config import ControllerConfig
+    from .filter import FilterConfig
+    from .link.synth import bundled_trace
+    from .link.trace import read_trace
+    from .loop import replay
+    from .pipeline import Pipeline, Status
+    from .sim import sim_robot
+
+    os.makedirs(out_dir, exist_ok=True)
+    cfg = ControllerConfig.load(robot)
+    pipe = Pipeline(cfg, FilterConfig.load(filter_name))
+    sim = sim_robot(cfg, pipe.dt)
+    items = list(read_trace(trace or bundled_trace(), events=True))
+    digest = hashlib.sha256()
+    rows = []
+    frame = None
+    t_render = 5.0 + items[0].t
+    for tick in replay(items, pipe, robot=sim):
+        digest.update(json.dumps(tick.to_json(), separators=(",", ":")).encode())
+        if tick.target_pos is not None:
+            sim.set_target(tick.target_pos, tick.ee_quat)
+        meas = sim.read_state().q
+        rows.append((tick.t, tick.ee_pos, tick.target_pos, tick.status, tick.q, meas, tick.timings.total))
+        if render and frame is None and tick.t >= t_render and tick.status == Status.TRACKING:
+            frame = sim.render(width=640, height=480)
+    s = ArmDemoSummary(robot=robot, ticks=len(rows), rate=pipe.rate)
+    dt = pipe.dt
+    for st in Status:
+        s.status_time[st.value] = sum(dt for r in rows if r[3] == st)
+    c = pipe.counters
+    s.holds, s.jumps, s.gated, s.engagements, s.ik_fallbacks = dict(c.holds), c.jumps, c.gated, c.engagements, c.ik_fallbacks
+    err = np.array([np.linalg.norm(r[1] - r[2]) for r in rows if r[2] is not None]) * 1e3
+    if len(err):
+        s.track_err_mm = (float(np.median(err)), float(np.percentile(err, 99)), float(err.max()))
+    q = np.array([r[4] for r in rows])
+    s.sim_err_rad = float(np.abs(np.array([r[5] for r in rows]) - q).max())
+    m = pipe.model
+    s.joint_margin_rad = float(min((q - m.lower).min(), (m.upper - q).min()))
+    ee = np.array([r[1] for r in rows])
+    ws = cfg.workspace
+    s.workspace_margin_mm = float(min((ee - ws.min).min(), (ws.max - ee).min()) * 1e3)
+    tt = np.array([r[6] for r in rows]) * 1e6
+    s.tick_us = (float(np.median(tt)), float(np.percentile(tt, 99)))
+    s.digest = digest.hexdigest()[:16]
+    s.files.append(_plot_arm(os.path.join(out_dir, "demo_arm.png"), rows, robot))
+    if frame is not None:
+        from PIL import Image
+
+        path = os.path.join(out_dir, "demo_arm_scene.png")
+        Image.fromarray(frame).save(path)
+        s.files.append(path)
+    sim.disconnect()
+    return s
+
+
+def _plot_arm(path: str, rows: list, robot: str) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.array([r[0] for r in rows])
+    ee = np.array([r[1] for r in rows])
+    ref = np.array([r[2] if r[2] is not None else np.full(3, np.nan) for r in rows])
+    status = [r[3].value for r in rows]
+    fig, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
+    for k, ax in enumerate(axes):
+        ax.plot(t, ref[:, k], color="C1", lw=2.5, alpha=0.6, label="reference (filter + mapping + ruckig)")
+        ax.plot(t, ee[:, k], color="C0", lw=1.0, label="EE (IK command)")
+        ymin, ymax = ax.get_ylim()
+        for name, color in (("hold", "C3"), ("idle", "0.5")):
+            ax.fill_between(t, ymin, ymax, where=[s == name for s in status], color=color, alpha=0.15, lw=0,
+                            label=name)
+        ax.set_ylim(ymin, ymax)
+        ax.set_ylabel(f"{'xyz'[k]} [m]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=7, ncol=4)
+    axes[0].set_title(f"teledex-rt demo: bundled phone stream -> {robot} (base frame)")
+    axes[-1].set_xlabel("trace time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -50,13 +50,47 @@ def test_teledex_style_mocap_script_follows_the_phone():
     np.testing.assert_allclose(pos, [0.118, -0.059, 0.6], atol=1e-6)
 
 
-@pytest.mark.parametrize("speed", [4.0])
-def test_demo_command_runs_headless_and_writes_its_pictures(tmp_path, speed):
+def _cli(*args, timeout=180):
     env = dict(os.environ, MUJOCO_GL="egl")
     env.pop("DISPLAY", None)
-    r = subprocess.run([sys.executable, "-m", "teledex_rt.cli", "demo", "--speed", str(speed), "--out",
-                        str(tmp_path)], capture_output=True, text=True, env=env, timeout=120)
+    return subprocess.run([sys.executable, "-m", "teledex_rt.cli", *args], capture_output=True, text=True,
+                          env=env, timeout=timeout)
+
+
+def test_demo_runs_the_pipeline_headless_and_writes_its_pictures(tmp_path):
+    r = _cli("demo", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = r.stdout
+    assert "tracking jumps gated: 1" in out  # the bundled relocalisation jump
+    assert "stale stream x1" in out  # the bundled dropout
+    assert "IK fallbacks 0" in out
+    for name in ("demo_arm.png", "demo_arm_scene.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+    digest = [x for x in out.splitlines() if "digest" in x]
+    again = _cli("demo", "--out", str(tmp_path), "--no-render")
+    assert digest == [x for x in again.stdout.splitlines() if "digest" in x]  # deterministic
+
+
+def test_link_demo_runs_headless_and_writes_its_pictures(tmp_path):
+    r = _cli("demo", "--link", "--speed", "4", "--out", str(tmp_path))
     assert r.returncode == 0, r.stdout + r.stderr
     assert "frames sent 684, taken 684" in r.stdout
     for name in ("demo_link.png", "demo_scene.png"):
         assert (tmp_path / name).stat().st_size > 10_000
+
+
+def test_replay_writes_byte_identical_ticks(tmp_path):
+    from teledex_rt.link.synth import bundled_trace
+
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"ticks{k}.jsonl"
+        r = _cli("replay", bundled_trace(), "--robot", "so100", "--out", str(out))
+        assert r.returncode == 0, r.stderr
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1]
+    import json
+
+    lines = [json.loads(x) for x in outs[0].decode().splitlines()]
+    assert set(lines[0]) >= {"t", "q", "dq", "ee_pos", "ee_quat", "target_pos", "status"}
+    assert {x["status"] for x in lines} == {"idle", "tracking", "hold"}

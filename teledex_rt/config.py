@@ -1,0 +1,369 @@
+"""Controller files (``controllers/*.toml``): one per robot, validated once on load.
+
+Every error names the dotted field, the value and the allowed range; unknown
+keys are errors too (a typo must not be silently ignored). See
+``controllers/xarm7.toml`` for the documented format.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigError
+
+CONTROLLERS_DIR = Path(__file__).resolve().parent.parent / "controllers"
+
+
+def _presets(folder: Path) -> list[str]:
+    return sorted(p.stem for p in folder.glob("*.toml")) if folder.is_dir() else []
+
+
+def load_toml(name_or_path: str | os.PathLike, folder: Path, what: str) -> tuple[dict, Path]:
+    """Read ``folder/<name>.toml`` or a path ending in .toml."""
+    s = os.fspath(name_or_path)
+    path = Path(s) if s.endswith(".toml") or os.sep in s else folder / f"{s}.toml"
+    if not path.is_file():
+        raise ConfigError(what, s, f"one of {', '.join(_presets(folder)) or '(none found)'} or a path to a .toml file")
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f), path
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(what, str(path), f"valid TOML ({exc})") from None
+
+
+class Table:
+    """Typed, range-checked access to one TOML table; reports unknown keys."""
+
+    def __init__(self, data: dict, prefix: str):
+        if not isinstance(data, dict):
+            raise ConfigError(prefix, data, "a TOML table")
+        self.data = data
+        self.prefix = prefix
+        self.used: set[str] = set()
+
+    def _name(self, key: str) -> str:
+        return f"{self.prefix}.{key}" if self.prefix else key
+
+    def sub(self, key: str) -> "Table":
+        self.used.add(key)
+        return Table(self.data.get(key, {}), self._name(key))
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def number(self, key: str, default: float | None, lo: float, hi: float, unit: str = "",
+               lo_open: bool = False) -> float:
+        self.used.add(key)
+        v = self.data.get(key, default)
+        ok = (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+              and (v > lo if lo_open else v >= lo) and v <= hi)
+        if not ok:
+            raise ConfigError(self._name(key), v, f"a number in {'(' if lo_open else '['}{lo}, {hi}]{' ' + unit if unit else ''}")
+        return float(v)
+
+    def integer(self, key: str, default: int, lo: int, hi: int) -> int:
+        self.used.add(key)
+        v = self.data.get(key, default)
+        if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+            raise ConfigError(self._name(key), v, f"an integer in [{lo}, {hi}]")
+        return v
+
+    def string(self, key: str, default: str | None, choices: tuple[str, ...] | None = None) -> str:
+        self.used.add(key)
+        v = self.data.get(key, default)
+        if not isinstance(v, str) or (choices is not None and v not in choices):
+            raise ConfigError(self._name(key), v, " | ".join(f'"{c}"' for c in choices) if choices else "a string")
+        return v
+
+    def boolean(self, key: str, default: bool) -> bool:
+        self.used.add(key)
+        v = self.data.get(key, default)
+        if not isinstance(v, bool):
+            raise ConfigError(self._name(key), v, "true or false")
+        return v
+
+    def strings(self, key: str, default: list[str] | None) -> tuple[str, ...]:
+        self.used.add(key)
+        v = self.data.get(key, default)
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise ConfigError(self._name(key), v, "a list of strings")
+        return tuple(v)
+
+    def vector(self, key: str, default: Any, n: int | None, lo: float = -math.inf, hi: float = math.inf,
+               unit: str = "") -> np.ndarray | None:
+        """A list of n numbers in [lo, hi] (n None: any length). A scalar default broadcasts."""
+        self.used.add(key)
+        v = self.data.get(key, default)
+        if v is None:
+            return None
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and n is not None:
+            v = [v] * n
+        allowed = f"a list of {n if n is not None else 'N'} numbers in [{lo}, {hi}]{' ' + unit if unit else ''}"
+        if not isinstance(v, list) or (n is not None and len(v) != n) or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in v
+        ):
+            raise ConfigError(self._name(key), v, allowed)
+        a = np.array(v, dtype=float)
+        if not np.isfinite(a).all() or (a < lo).any() or (a > hi).any():
+            raise ConfigError(self._name(key), v, allowed)
+        return a
+
+    def matrix(self, key: str, default: Any, rows: int | None, cols: int) -> np.ndarray:
+        self.used.add(key)
+        v = self.data.get(key, default)
+        try:
+            a = np.array(v, dtype=float)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.ndim != 2 or a.shape[1] != cols or (rows is not None and a.shape[0] != rows) \
+                or not np.isfinite(a).all():
+            raise ConfigError(self._name(key), v, f"a list of {rows or 'N'} lists of {cols} numbers")
+        return a
+
+    def finish(self) -> None:
+        """Raise on keys nobody asked for."""
+        extra = sorted(set(self.data) - self.used)
+        if extra:
+            raise ConfigError(self._name(extra[0]), self.data[extra[0]],
+                              f"a known key of [{self.prefix or 'top level'}]: {', '.join(sorted(self.used))}")
+
+
+def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+    """Rotation from roll, pitch, yaw [rad] (URDF convention: R = Rz(yaw) Ry(pitch) Rx(roll))."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """[model]: where the robot comes from and which frames matter."""
+
+    source: str  #: path, package://..., or "erd:<robot>_description/urdf/<file>.urdf" (example-robot-data)
+    base_dir: str  #: folder relative paths are resolved against (the controller file's)
+    base_frame: str  #: frame the workspace and the EE pose are expressed in
+    ee_frame: str  #: end-effector frame
+    ee_offset: np.ndarray  #: EE point in ee_frame [m]
+    joints: tuple[str, ...]  #: controlled joints (others are held at home)
+    home: np.ndarray  #: home of the controlled joints [rad or m]
+    locked: dict  #: values [rad or m] of the other joints (default 0)
+
+
+@dataclass(frozen=True)
+class LimitSpec:
+    """[limits]: per controlled joint; position defaults from the URDF."""
+
+    lower: np.ndarray | None  #: [rad] (None: URDF)
+    upper: np.ndarray | None  #: [rad] (None: URDF)
+    margin: float  #: kept away from position limits [rad]
+    velocity: np.ndarray | None  #: [rad/s] (None: URDF velocity times velocity_scale)
+    velocity_scale: float  #: fraction of the URDF velocity limit used when velocity is not given
+    acceleration: np.ndarray  #: [rad/s^2]
+
+
+@dataclass(frozen=True)
+class WorkspaceSpec:
+    """[workspace]: the EE position stays in this box (and half-spaces), base frame."""
+
+    min: np.ndarray  #: [m]
+    max: np.ndarray  #: [m]
+    halfspaces: np.ndarray  #: rows [nx, ny, nz, d]: n . p <= d [m]
+    brake_acceleration: float  #: Cartesian deceleration assumed near a wall [m/s^2]
+
+
+@dataclass(frozen=True)
+class TrajectorySpec:
+    """[trajectory]: ruckig limits of the Cartesian reference."""
+
+    max_velocity: float  #: [m/s]
+    max_acceleration: float  #: [m/s^2]
+    max_jerk: float  #: [m/s^3]
+    max_angular_velocity: float  #: [rad/s]
+    max_angular_acceleration: float  #: [rad/s^2]
+    max_angular_jerk: float  #: [rad/s^3]
+
+
+@dataclass(frozen=True)
+class IKSpec:
+    """[ik]: weights and gains of the differential-IK QP."""
+
+    position_weight: float  #: [1/m^2]-ish relative weight of the EE position error
+    orientation_weight: float  #: relative weight of the EE orientation error
+    posture_weight: float  #: pull toward home in the nullspace
+    posture_gain: float  #: [1/s] rate of the posture pull
+    damping: float  #: Levenberg-Marquardt damping on dq
+    gain: float  #: [1/s] feedback gain on the pose error
+    hold_deceleration: float  #: fraction of the acceleration limit used to brake in hold
+
+
+@dataclass(frozen=True)
+class MappingSpec:
+    """[mapping]: phone motion -> EE motion."""
+
+    frame: str  #: "paper": T_EE = T_EE0 (T_PR dT T_PR^-1); "world": deltas in the AR world frame
+    alignment: np.ndarray  #: T_PR rotation (3x3) from rpy [rad]
+    scale: float  #: position scaling
+    rotation_scale: float  #: rotation sensitivity (scales the rotation angle)
+    lock_position: tuple[str, ...]  #: base-frame axes whose position is locked ("x", "y", "z")
+    lock_rotation: bool  #: keep the anchor orientation
+    hand_offset: np.ndarray | None  #: T_PH translation [m] (wrist-mounted mode), None: off
+    hand_rotation: np.ndarray  #: T_PH rotation (3x3) from rpy [rad]
+
+
+@dataclass(frozen=True)
+class SupervisorSpec:
+    """[supervisor]: when the robot may follow the phone."""
+
+    enable: str  #: "always" | "toggle" | "button"
+    stale_after: float  #: [s] no sample for this long -> hold
+    jump_hold: float  #: [s] hold after a gated jump before re-anchoring
+
+
+@dataclass(frozen=True)
+class SimSpec:
+    """[sim]: the MuJoCo scene's servos (not used on a real robot)."""
+
+    kp: np.ndarray  #: position gain per joint [N m/rad]
+    kv: np.ndarray  #: velocity gain per joint [N m s/rad]
+    armature: np.ndarray  #: rotor inertia added per joint [kg m^2]
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """A whole controller file."""
+
+    name: str
+    path: str
+    model: ModelSpec
+    limits: LimitSpec
+    workspace: WorkspaceSpec
+    trajectory: TrajectorySpec
+    ik: IKSpec
+    mapping: MappingSpec
+    supervisor: SupervisorSpec
+    sim: SimSpec
+    rate: float  #: control rate [Hz]
+
+    @staticmethod
+    def load(name_or_path: str | os.PathLike) -> "ControllerConfig":
+        """Load ``controllers/<name>.toml`` or a .toml path.
+
+        Raises:
+            ConfigError: naming the field, the value and the allowed range.
+        """
+        data, path = load_toml(name_or_path, CONTROLLERS_DIR, "robot")
+        top = Table(data, "")
+        name = top.string("name", path.stem)
+        rate = top.number("rate", 500.0, 50.0, 4000.0, "Hz")
+
+        t = top.sub("model")
+        joints = t.strings("joints", None)
+        if not joints:
+            raise ConfigError("model.joints", joints, "at least one joint name")
+        n = len(joints)
+        locked_t = t.sub("locked")
+        locked = {k: locked_t.number(k, None, -100.0, 100.0, "rad or m") for k in list(locked_t.data)}
+        model = ModelSpec(
+            source=t.string("source", None),
+            base_dir=str(path.parent),
+            base_frame=t.string("base_frame", ""),
+            ee_frame=t.string("ee_frame", None),
+            ee_offset=t.vector("ee_offset", [0.0, 0.0, 0.0], 3, -1.0, 1.0, "m"),
+            joints=joints,
+            home=t.vector("home", None, n, -100.0, 100.0, "rad"),
+            locked=locked,
+        )
+        t.finish()
+
+        t = top.sub("limits")
+        limits = LimitSpec(
+            lower=t.vector("lower", None, n, -100.0, 100.0, "rad"),
+            upper=t.vector("upper", None, n, -100.0, 100.0, "rad"),
+            margin=t.number("margin", 0.02, 0.0, 0.5, "rad"),
+            velocity=t.vector("velocity", None, n, 1e-3, 50.0, "rad/s"),
+            velocity_scale=t.number("velocity_scale", 0.5, 0.01, 1.0),
+            acceleration=t.vector("acceleration", 10.0, n, 1e-2, 1000.0, "rad/s^2"),
+        )
+        t.finish()
+
+        t = top.sub("workspace")
+        wmin = t.vector("min", None, 3, -10.0, 10.0, "m")
+        wmax = t.vector("max", None, 3, -10.0, 10.0, "m")
+        if (wmin >= wmax).any():
+            raise ConfigError("workspace.max", wmax.tolist(), f"greater than workspace.min = {wmin.tolist()} on every axis")
+        hs = t.matrix("halfspaces", [[0.0, 0.0, 0.0, 1.0]], None, 4) if t.has("halfspaces") else np.zeros((0, 4))
+        if len(hs) and (np.linalg.norm(hs[:, :3], axis=1) < 1e-9).any():
+            raise ConfigError("workspace.halfspaces", hs.tolist(), "rows [nx, ny, nz, d] with a non-zero normal")
+        workspace = WorkspaceSpec(wmin, wmax, hs, t.number("brake_acceleration", 1.5, 0.05, 50.0, "m/s^2"))
+        t.finish()
+
+        t = top.sub("trajectory")
+        trajectory = TrajectorySpec(
+            max_velocity=t.number("max_velocity", 0.8, 1e-3, 5.0, "m/s"),
+            max_acceleration=t.number("max_acceleration", 3.0, 1e-2, 100.0, "m/s^2"),
+            max_jerk=t.number("max_jerk", 80.0, 1e-1, 5000.0, "m/s^3"),
+            max_angular_velocity=t.number("max_angular_velocity", 2.5, 1e-3, 20.0, "rad/s"),
+            max_angular_acceleration=t.number("max_angular_acceleration", 20.0, 1e-2, 500.0, "rad/s^2"),
+            max_angular_jerk=t.number("max_angular_jerk", 250.0, 1e-1, 20000.0, "rad/s^3"),
+        )
+        t.finish()
+
+        t = top.sub("ik")
+        ik = IKSpec(
+            position_weight=t.number("position_weight", 1.0, 0.0, 1e6),
+            orientation_weight=t.number("orientation_weight", 0.2, 0.0, 1e6),
+            posture_weight=t.number("posture_weight", 1e-3, 0.0, 1e3),
+            posture_gain=t.number("posture_gain", 1.0, 0.0, 100.0, "1/s"),
+            damping=t.number("damping", 1e-5, 1e-12, 1.0),
+            gain=t.number("gain", 40.0, 0.0, 1000.0, "1/s"),
+            hold_deceleration=t.number("hold_deceleration", 0.5, 0.01, 1.0),
+        )
+        t.finish()
+
+        t = top.sub("mapping")
+        locks = t.strings("lock_position", [])
+        for ax in locks:
+            if ax not in ("x", "y", "z"):
+                raise ConfigError("mapping.lock_position", list(locks), 'a list of "x", "y", "z"')
+        ho = t.vector("hand_offset", None, 3, -2.0, 2.0, "m")
+        mapping = MappingSpec(
+            frame=t.string("frame", "paper", ("paper", "world")),
+            alignment=rpy_matrix(t.vector("alignment_rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad")),
+            scale=t.number("scale", 1.0, 0.01, 10.0),
+            rotation_scale=t.number("rotation_scale", 1.0, 0.0, 5.0),
+            lock_position=locks,
+            lock_rotation=t.boolean("lock_rotation", False),
+            hand_offset=ho,
+            hand_rotation=rpy_matrix(t.vector("hand_rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad")),
+        )
+        t.finish()
+
+        t = top.sub("supervisor")
+        supervisor = SupervisorSpec(
+            enable=t.string("enable", "button", ("always", "toggle", "button")),
+            stale_after=t.number("stale_after", 0.2, 0.01, 10.0, "s"),
+            jump_hold=t.number("jump_hold", 0.5, 0.0, 10.0, "s"),
+        )
+        t.finish()
+
+        t = top.sub("sim")
+        sim = SimSpec(
+            kp=t.vector("kp", 2000.0, n, 1e-3, 1e6, "N m/rad"),
+            kv=t.vector("kv", 100.0, n, 0.0, 1e5, "N m s/rad"),
+            armature=t.vector("armature", 0.1, n, 0.0, 100.0, "kg m^2"),
+        )
+        t.finish()
+        top.finish()
+        return ControllerConfig(name, str(path), model, limits, workspace, trajectory, ik, mapping, supervisor,
+                                sim, rate)

@@ -1,0 +1,763 @@
+"""The pose filter of the arm pipeline: phone pose samples in, smoothed target pose out.
+
+Phone pose samples arrive at about 60 Hz at irregular times. :class:`PoseFilter`
+smooths them with two Kalman filters (``filterpy``), both constant-velocity
+models with the process noise of a continuous white acceleration, so that a
+variable sample interval ``dt`` is handled exactly:
+
+- position: state ``[p (3) [m], v (3) [m/s]]``, measurement ``p``;
+- orientation: an error-state filter. A reference rotation ``R_hat`` is kept;
+  the state is ``[theta (3) [rad], omega (3) [rad/s]]``, the body-frame angle
+  error and angular velocity. Each step predicts ``theta = omega * dt``, folds
+  it into ``R_hat`` (``R_hat = R_hat @ exp(theta)``, ``theta = 0``), measures
+  ``z = log(R_hat^T R_meas)``, updates, and folds the corrected ``theta`` into
+  ``R_hat`` again. Rotation matrices are never averaged.
+
+Gating: a sample whose innovation is larger than the gate (absolute size in
+metres / radians, or the chi-square test on the normalised innovation) is
+rejected (:attr:`FilterStatus.GATED`) and the estimate does not follow it. When
+``gate.confirm`` consecutive gated samples agree with each other, the jump is
+real (an ARKit relocalisation): :attr:`FilterStatus.JUMP` is returned and the
+filter restarts at the new place, so the caller re-anchors its mapping instead
+of letting the robot follow the jump.
+
+Dropouts: across a gap up to ``prediction.max_gap`` the pose is predicted from
+the velocities, beyond it held. After a gap longer than
+``prediction.restart_after`` the velocities are meaningless and the operator
+may have moved anywhere (or ARKit relocalised while tracking was lost): the next
+sample restarts the filter and is reported as :attr:`FilterStatus.INIT`, the
+same as the first sample. **A caller re-anchors its mapping on INIT and on JUMP.**
+
+The real-time path (:meth:`PoseFilter.update`, :meth:`PoseFilter.predict`)
+never raises and never returns NaN: bad input is reported as GATED.
+
+Presets are TOML files in ``filters/`` (``default``, ``smooth``, ``reactive``);
+see :class:`FilterConfig`.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import re
+import time
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from .errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+#: Folder of the preset files: ``filters/`` next to the ``teledex_rt`` package folder.
+FILTERS_DIR = Path(__file__).resolve().parent.parent / "filters"
+
+
+# --------------------------------------------------------------------------- SO(3)
+
+_SMALL_ANGLE = 1e-4  # [rad] below it, the Taylor series (error < theta^4 / 120 ~ 1e-18)
+
+
+def so3_hat(v: np.ndarray) -> np.ndarray:
+    """The skew-symmetric matrix ``[v]x`` of a 3-vector (``[v]x @ w == cross(v, w)``)."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def so3_exp(v: np.ndarray) -> np.ndarray:
+    """The rotation matrix of the rotation vector ``v`` [rad] (Rodrigues' formula).
+
+    Exact to machine precision for every angle, including 0 (Taylor series
+    below 1e-4 rad) and angles of pi and beyond (the rotation is periodic).
+
+    Args:
+        v: Rotation vector, shape (3,): axis times angle [rad].
+
+    Returns:
+        A new 3x3 rotation matrix.
+    """
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    t2 = x * x + y * y + z * z
+    if t2 < _SMALL_ANGLE * _SMALL_ANGLE:
+        a = 1.0 - t2 / 6.0  # sin(t) / t
+        b = 0.5 - t2 / 24.0  # (1 - cos(t)) / t^2
+    else:
+        t = math.sqrt(t2)
+        a = math.sin(t) / t
+        b = (1.0 - math.cos(t)) / t2
+    # R = I + a [v]x + b [v]x^2, with [v]x^2 = v v^T - |v|^2 I
+    return np.array(
+        [
+            [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
+            [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
+            [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
+        ]
+    )
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """The rotation vector [rad] of a rotation matrix, with angle in [0, pi].
+
+    Numerically safe everywhere: the angle is ``atan2(sin, cos)`` (accurate at
+    every angle, unlike ``arccos``), a Taylor series is used near 0 and, near
+    pi, the axis is read from the symmetric part of ``R`` (where the
+    antisymmetric part vanishes). At exactly pi either of the two equivalent
+    vectors ``+-pi * axis`` may be returned.
+
+    Args:
+        R: A 3x3 rotation matrix (orthonormal, det +1; not checked).
+
+    Returns:
+        A new rotation vector, shape (3,).
+    """
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    # 2 sin(t) k = vee(R - R^T); 2 cos(t) = trace - 1
+    wx, wy, wz = r21 - r12, r02 - r20, r10 - r01
+    s2 = math.sqrt(wx * wx + wy * wy + wz * wz)  # 2 sin(t)
+    c2 = r00 + r11 + r22 - 1.0  # 2 cos(t)
+    t = math.atan2(s2, c2)
+    if t < _SMALL_ANGLE:
+        f = 0.5 + t * t / 12.0  # t / (2 sin t)
+        return np.array([wx * f, wy * f, wz * f])
+    if t < math.pi - 1e-3:
+        f = t / s2
+        return np.array([wx * f, wy * f, wz * f])
+    # Near pi: (R + R^T) / 2 - cos(t) I = (1 - cos(t)) k k^T. Take the column of
+    # the largest diagonal entry (the best conditioned), normalise it, and take
+    # the sign from the antisymmetric part (sin(t) k) while it is still there.
+    c = 0.5 * c2
+    d = (r00 - c, r11 - c, r22 - c)
+    i = max(range(3), key=d.__getitem__)
+    if i == 0:
+        k = (d[0], 0.5 * (r01 + r10), 0.5 * (r02 + r20))
+    elif i == 1:
+        k = (0.5 * (r01 + r10), d[1], 0.5 * (r12 + r21))
+    else:
+        k = (0.5 * (r02 + r20), 0.5 * (r12 + r21), d[2])
+    n = math.sqrt(k[0] * k[0] + k[1] * k[1] + k[2] * k[2])
+    if not n > 1e-300:  # not a rotation matrix (for a rotation, n >= (1 - cos t) / 3)
+        return np.array([t, 0.0, 0.0])
+    sign = -1.0 if k[0] * wx + k[1] * wy + k[2] * wz < 0.0 else 1.0
+    f = sign * t / n
+    return np.array([k[0] * f, k[1] * f, k[2] * f])
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    """The angle [rad] of a rotation matrix, in [0, pi] (accurate at every angle)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    return math.atan2(math.hypot(r21 - r12, r02 - r20, r10 - r01), r00 + r11 + r22 - 1.0)
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+def _f(toml: str, default: float, lo: float, hi: float, unit: str, lo_open: bool = False, integer: bool = False):
+    return field(
+        default=default,
+        metadata={"toml": toml, "range": (lo, hi), "unit": unit, "lo_open": lo_open, "integer": integer},
+    )
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """The pose filter's tuning. Load a preset with :meth:`load`.
+
+    Every field is validated at construction (:class:`~teledex_rt.errors.ConfigError`
+    naming the TOML field, e.g. ``"position.measurement_noise"``, and its range).
+    The TOML file has the sections ``[position]``, ``[orientation]``, ``[gate]`` and
+    ``[prediction]``; a key left out takes the default below (the ``default`` preset).
+
+    Attributes:
+        position_measurement_noise: ``position.measurement_noise`` [m], in [1e-6, 0.1]:
+            standard deviation of the phone's position noise (tracking noise and tremor)
+            per axis. Larger: smoother, more lag.
+        position_process_noise: ``position.process_noise`` [m/s^2/sqrt(Hz)], in [1e-3, 1000]:
+            density of the white acceleration driving the constant-velocity model (the
+            velocity's standard deviation grows by ``process_noise * sqrt(t)`` m/s over
+            ``t`` s; a density, not a per-sample value, so irregular sample times are
+            handled exactly). Larger: follows faster, smooths less.
+        orientation_measurement_noise: ``orientation.measurement_noise`` [rad], in [1e-6, 0.5]:
+            standard deviation of the phone's orientation noise per axis.
+        orientation_process_noise: ``orientation.process_noise`` [rad/s^2/sqrt(Hz)], in
+            [1e-3, 1000]: density of the white angular acceleration.
+        gate_position: ``gate.position`` [m], in [1e-3, 10]: largest position innovation
+            (measurement minus prediction) accepted; larger is GATED.
+        gate_rotation: ``gate.rotation`` [rad], in [1e-3, pi]: largest rotation innovation
+            accepted; larger is GATED.
+        gate_mahalanobis: ``gate.mahalanobis`` [1], in [1, 1e6]: chi-square threshold on the
+            squared normalised innovation ``y^T S^-1 y`` (3 degrees of freedom), tested
+            for position and for orientation; larger is GATED. Far above the textbook 16.3
+            (p = 0.001): the process noise is set low for smoothing, not as the true motion
+            statistics, so fast real motion gives large values (default preset: up to ~600
+            for a 0.3 m reach in 0.25 s, while a 3 cm step of a still phone gives ~1100).
+        gate_confirm: ``gate.confirm`` [samples], an integer in [1, 60]: that many
+            consecutive gated samples that agree with each other (each within
+            ``gate.position`` / ``gate.rotation`` of the previous one) confirm a real
+            jump: JUMP, and the filter restarts at the new place.
+        prediction_max_gap: ``prediction.max_gap`` [s], in [0, 1]: :meth:`PoseFilter.predict`
+            extrapolates with the estimated velocities up to this long after the last
+            accepted sample, then holds (zero velocity). The filter's own prediction
+            across a gap obeys the same rule.
+        prediction_restart_after: ``prediction.restart_after`` [s], in [0.01, 60] and at
+            least ``max_gap``: after a gap (no accepted sample) longer than this, the next
+            sample restarts the filter (status INIT: re-anchor).
+        prediction_max_velocity: ``prediction.max_velocity`` [m/s], in (0, 20]: the
+            estimated linear velocity is clamped to this norm.
+        prediction_max_angular_velocity: ``prediction.max_angular_velocity`` [rad/s], in
+            (0, 100]: the estimated angular velocity is clamped to this norm.
+    """
+
+    position_measurement_noise: float = _f("position.measurement_noise", 0.0005, 1e-6, 0.1, "m")
+    position_process_noise: float = _f("position.process_noise", 0.15, 1e-3, 1000.0, "m/s^2/sqrt(Hz)")
+    orientation_measurement_noise: float = _f("orientation.measurement_noise", 0.002, 1e-6, 0.5, "rad")
+    orientation_process_noise: float = _f("orientation.process_noise", 1.5, 1e-3, 1000.0, "rad/s^2/sqrt(Hz)")
+    gate_position: float = _f("gate.position", 0.08, 1e-3, 10.0, "m")
+    gate_rotation: float = _f("gate.rotation", 0.5, 1e-3, math.pi, "rad")
+    gate_mahalanobis: float = _f("gate.mahalanobis", 1000.0, 1.0, 1e6, "")
+    gate_confirm: int = _f("gate.confirm", 3, 1, 60, "samples", integer=True)
+    prediction_max_gap: float = _f("prediction.max_gap", 0.1, 0.0, 1.0, "s")
+    prediction_restart_after: float = _f("prediction.restart_after", 0.3, 0.01, 60.0, "s")
+    prediction_max_velocity: float = _f("prediction.max_velocity", 3.0, 0.0, 20.0, "m/s", lo_open=True)
+    prediction_max_angular_velocity: float = _f(
+        "prediction.max_angular_velocity", 20.0, 0.0, 100.0, "rad/s", lo_open=True
+    )
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _check(f, getattr(self, f.name))
+        if self.prediction_restart_after < self.prediction_max_gap:
+            raise ConfigError(
+                "prediction.restart_after",
+                self.prediction_restart_after,
+                f"a number in [prediction.max_gap = {self.prediction_max_gap}, 60] s",
+            )
+
+    # ------------------------------------------------------------------ loading
+
+    @classmethod
+    def toml_keys(cls) -> dict[str, str]:
+        """Dotted TOML name -> field name, for every field."""
+        return {f.metadata["toml"]: f.name for f in fields(cls)}
+
+    @classmethod
+    def presets(cls) -> list[str]:
+        """Names of the preset files in ``filters/`` (sorted)."""
+        return sorted(p.stem for p in FILTERS_DIR.glob("*.toml"))
+
+    @classmethod
+    def from_dict(cls, data: dict) -> FilterConfig:
+        """A config from the parsed TOML tables (``{"position": {...}, ...}``).
+
+        Raises:
+            ConfigError: an unknown section or key (named, with the valid ones), a
+                section that is not a table, or a value out of its range.
+        """
+        keys = cls.toml_keys()
+        sections: dict[str, list[str]] = {}
+        for dotted in keys:
+            sec, key = dotted.split(".", 1)
+            sections.setdefault(sec, []).append(key)
+        kwargs: dict[str, object] = {}
+        for sec, table in data.items():
+            if sec not in sections:
+                raise ConfigError(
+                    str(sec), table, "one of the sections " + ", ".join(f"[{s}]" for s in sections)
+                )
+            if not isinstance(table, dict):
+                raise ConfigError(str(sec), table, f"a table [{sec}] with keys {', '.join(sections[sec])}")
+            for key, value in table.items():
+                dotted = f"{sec}.{key}"
+                if dotted not in keys:
+                    raise ConfigError(
+                        dotted, value, f"an unknown key; valid keys of [{sec}]: {', '.join(sections[sec])}"
+                    )
+                kwargs[keys[dotted]] = value
+        return cls(**kwargs)
+
+    @classmethod
+    def load(cls, name_or_path: str | Path = "default") -> FilterConfig:
+        """Load a preset by name (``"default"`` -> ``filters/default.toml``) or a ``.toml`` path.
+
+        Raises:
+            ConfigError: the file does not exist (the message lists the presets), is not
+                valid TOML, or has an unknown key or a value out of range.
+        """
+        s = str(name_or_path)
+        path = Path(s) if s.endswith(".toml") else FILTERS_DIR / f"{s}.toml"
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ConfigError(
+                "filter",
+                s,
+                f"a preset name, one of {', '.join(repr(p) for p in cls.presets())} (in {FILTERS_DIR}), "
+                f"or the path of an existing .toml file (no file {path})",
+            ) from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError("filter", s, f"a valid TOML file ({path}: {exc})") from None
+        return cls.from_dict(data)
+
+
+def _num(x: float) -> str:
+    """A number as a short text: 1e-06 -> "1e-6", 1000.0 -> "1000", math.pi -> "pi"."""
+    if x == math.pi:
+        return "pi"
+    return re.sub(r"e\+?(-?)0*(\d)", r"e\1\2", f"{x:g}")
+
+
+def _check(f, value: object) -> None:
+    md = f.metadata
+    lo, hi = md["range"]
+    unit = f" {md['unit']}" if md["unit"] else ""
+    if md["integer"]:
+        if type(value) is not int or not lo <= value <= hi:
+            raise ConfigError(md["toml"], value, f"an integer in [{lo}, {hi}]{unit}")
+        return
+    ok = (
+        type(value) in (int, float)  # bool is not a number here
+        and math.isfinite(value)
+        and (value > lo if md["lo_open"] else value >= lo)
+        and value <= hi
+    )
+    if not ok:
+        bracket = "(" if md["lo_open"] else "["
+        raise ConfigError(md["toml"], value, f"a number in {bracket}{_num(lo)}, {_num(hi)}]{unit}")
+
+
+# --------------------------------------------------------------------------- results
+
+
+class FilterStatus(enum.Enum):
+    """What :meth:`PoseFilter.update` did with a sample."""
+
+    INIT = "init"  #: the filter (re)started at this sample: first sample, or after a gap > restart_after
+    ACCEPTED = "accepted"  #: the sample was filtered in
+    GATED = "gated"  #: the sample was rejected; the estimate did not follow it
+    JUMP = "jump"  #: gated samples confirmed a real jump; the filter restarted at the new place
+
+
+class GateReason(enum.Enum):
+    """Why a sample was GATED."""
+
+    INVALID = "invalid"  #: non-finite values, wrong shapes, or a rotation that is not one
+    TIME = "time"  #: non-finite time, or not later than the previous sample
+    POSITION = "position"  #: position innovation > gate.position
+    ROTATION = "rotation"  #: rotation innovation > gate.rotation
+    MAHALANOBIS = "mahalanobis"  #: normalised innovation > gate.mahalanobis
+
+
+@dataclass(frozen=True, eq=False)
+class FilterUpdate:
+    """The result of :meth:`PoseFilter.update`.
+
+    Attributes:
+        status: What was done with the sample.
+        t: The sample's time [s] (0.0 when it was not a finite number).
+        position: The filtered position [m], shape (3,) (a new array). For GATED: the
+            estimate predicted to ``t`` (as :meth:`PoseFilter.predict`); before the
+            first sample: zeros (check :attr:`PoseFilter.initialized`).
+        rotation: The filtered orientation, 3x3 rotation matrix (a new array); for
+            GATED as ``position`` (identity before the first sample).
+        velocity: Estimated linear velocity [m/s], shape (3,).
+        angular_velocity: Estimated body-frame angular velocity [rad/s], shape (3,).
+        innovation_position: Norm of measurement minus prediction [m] (0 for INIT and
+            invalid samples; for JUMP the size of the jump).
+        innovation_rotation: Angle between measurement and prediction [rad].
+        mahalanobis: The larger of the position and orientation squared normalised
+            innovations ``y^T S^-1 y`` [1] (0 for INIT and invalid samples).
+        mahalanobis_position: The position's squared normalised innovation [1].
+        mahalanobis_rotation: The orientation's squared normalised innovation [1].
+        reason: Why the sample was GATED (None otherwise).
+        compute_time: Time spent in :meth:`PoseFilter.update` [s] (``time.perf_counter``).
+    """
+
+    status: FilterStatus
+    t: float
+    position: np.ndarray
+    rotation: np.ndarray
+    velocity: np.ndarray
+    angular_velocity: np.ndarray
+    innovation_position: float = 0.0
+    innovation_rotation: float = 0.0
+    mahalanobis: float = 0.0
+    mahalanobis_position: float = 0.0
+    mahalanobis_rotation: float = 0.0
+    reason: GateReason | None = None
+    compute_time: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class FilterEstimate:
+    """The result of :meth:`PoseFilter.predict`.
+
+    Attributes:
+        t: The time asked for [s].
+        position: Predicted position [m], shape (3,).
+        rotation: Predicted orientation, 3x3 rotation matrix.
+        velocity: Velocity used for the prediction [m/s] (zeros once held).
+        angular_velocity: Body-frame angular velocity used [rad/s] (zeros once held).
+        age: Time since the last accepted sample [s] (``inf`` for a non-finite ``t``).
+        predicted: True when the pose was extrapolated beyond the last accepted sample.
+        held: True when ``age`` > ``prediction.max_gap``: the pose is held at the
+            prediction made ``max_gap`` after the last accepted sample.
+    """
+
+    t: float
+    position: np.ndarray
+    rotation: np.ndarray
+    velocity: np.ndarray
+    angular_velocity: np.ndarray
+    age: float
+    predicted: bool
+    held: bool
+
+
+# --------------------------------------------------------------------------- the filter
+
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
+_ORTHO_TOL = 1e-3  # largest |R^T R - I| entry accepted as a rotation
+_MAX_COORD = 1e4  # [m] a position coordinate beyond this is invalid (the link's own limit is 10 m)
+
+
+def _kf(meas_std: float) -> KalmanFilter:
+    kf = KalmanFilter(dim_x=6, dim_z=3)
+    kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
+    kf.R = np.eye(3) * meas_std**2
+    kf.inv = _inv3  # S is 3x3 symmetric positive definite
+    return kf
+
+
+class _CV:
+    """Preallocated F and Q of a 3-axis constant-velocity model (state [x (3), v (3)])."""
+
+    def __init__(self, q_density: float):
+        self.q = q_density**2  # power spectral density of the white acceleration
+        self.F = np.eye(6)
+        self.Q = np.zeros((6, 6))
+
+    def set(self, dt_mean: float, dt_noise: float) -> None:
+        """F for a mean propagation over ``dt_mean`` [s], Q for noise over ``dt_noise`` [s]."""
+        F, Q, t = self.F, self.Q, dt_noise
+        qpp = self.q * t * t * t / 3.0
+        qpv = self.q * t * t / 2.0
+        qvv = self.q * t
+        for i in range(3):  # scalar stores: cheaper than fancy indexing for 3 entries
+            F[i, i + 3] = dt_mean
+            Q[i, i] = qpp
+            Q[i, i + 3] = Q[i + 3, i] = qpv
+            Q[i + 3, i + 3] = qvv
+
+
+def _inv3(S: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive definite 3x3 matrix (closed form; filterpy's ``inv`` hook,
+    3x cheaper than ``np.linalg.inv`` at this size). Falls back to numpy when near singular."""
+    (a, b, c), (_, d, e), (_, _, f) = S.tolist()
+    A00, A01, A02 = d * f - e * e, c * e - b * f, b * e - c * d
+    A11, A12, A22 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * A00 + b * A01 + c * A02
+    if not det > 1e-300:
+        return np.linalg.pinv(S)
+    k = 1.0 / det
+    return np.array([[A00 * k, A01 * k, A02 * k], [A01 * k, A11 * k, A12 * k], [A02 * k, A12 * k, A22 * k]])
+
+
+def _quad_inv3(S: np.ndarray, y: np.ndarray) -> float:
+    """``y^T S^-1 y`` for a symmetric positive definite 3x3 ``S`` (closed form; inf if singular)."""
+    (a, b, c), (_, d, e), (_, _, f) = S.tolist()
+    x0, x1, x2 = y.tolist()
+    # adjugate of the symmetric matrix [[a b c] [b d e] [c e f]]
+    A00, A01, A02 = d * f - e * e, c * e - b * f, b * e - c * d
+    A11, A12, A22 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * A00 + b * A01 + c * A02
+    if not det > 0.0:
+        return math.inf
+    q = (A00 * x0 * x0 + A11 * x1 * x1 + A22 * x2 * x2
+         + 2.0 * (A01 * x0 * x1 + A02 * x0 * x2 + A12 * x1 * x2)) / det  # fmt: skip
+    return q if math.isfinite(q) else math.inf  # huge y: inf, never NaN
+
+
+def _clamp_norm(v: np.ndarray, limit: float) -> None:
+    n = math.sqrt(float(v @ v))
+    if n > limit:
+        v *= limit / n
+
+
+class PoseFilter:
+    """Kalman smoothing, jump gating and dropout prediction of the phone pose.
+
+    Not thread-safe: feed it from one thread (the pipeline's). See the module
+    docstring for the model.
+
+    Args:
+        config: The tuning (default: ``FilterConfig()``, the ``default`` preset).
+    """
+
+    def __init__(self, config: FilterConfig | None = None):
+        self.config = config or FilterConfig()
+        c = self.config
+        self._kp = _kf(c.position_measurement_noise)
+        self._kr = _kf(c.orientation_measurement_noise)
+        self._cvp = _CV(c.position_process_noise)
+        self._cvr = _CV(c.orientation_process_noise)
+        # initial covariance: the measurement's for the pose, a wide one for the velocities
+        self._P0p = np.diag([c.position_measurement_noise**2] * 3 + [(0.5 * c.prediction_max_velocity) ** 2] * 3)
+        self._P0r = np.diag(
+            [c.orientation_measurement_noise**2] * 3 + [(0.5 * c.prediction_max_angular_velocity) ** 2] * 3
+        )
+        self._counts = {s: 0 for s in FilterStatus}
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def initialized(self) -> bool:
+        """True once a sample has been accepted (an estimate exists)."""
+        return self._t is not None
+
+    @property
+    def last_time(self) -> float | None:
+        """Time [s] of the last accepted sample (None before the first)."""
+        return self._t
+
+    @property
+    def counts(self) -> dict[FilterStatus, int]:
+        """How many samples got each status since construction (a copy)."""
+        return dict(self._counts)
+
+    def reset(self) -> None:
+        """Forget everything: the next sample initialises the filter (INIT)."""
+        self._t: float | None = None
+        self._R_hat = np.eye(3)
+        self._kp.x = np.zeros((6, 1))
+        self._kr.x = np.zeros((6, 1))
+        self._kp.P = self._P0p.copy()
+        self._kr.P = self._P0r.copy()
+        self._cand: list[tuple[float, np.ndarray, np.ndarray]] = []  # gated samples of a candidate jump
+        self._t_prev = -math.inf  # time of the previous valid sample (accepted or gated)
+
+    def reset_to(self, t: float, position: np.ndarray, rotation: np.ndarray) -> FilterUpdate:
+        """Restart the filter at this pose, at rest, at time ``t`` [s] (e.g. on re-anchoring).
+
+        Never raises: with a non-finite time or pose nothing changes and the result is
+        GATED (reason INVALID or TIME); otherwise it is INIT.
+        """
+        t0 = time.perf_counter()
+        p, R = self._valid(position, rotation)
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            t = math.nan
+        if p is None:
+            return self._gated(t0, t, GateReason.INVALID)
+        if not math.isfinite(t):
+            return self._gated(t0, t, GateReason.TIME)
+        self.reset()
+        self._restart(t, p, R, keep_velocity=False)
+        return self._result(t0, FilterStatus.INIT, t)
+
+    def _restart(self, t: float, p: np.ndarray, R: np.ndarray, keep_velocity: bool) -> None:
+        kp, kr = self._kp, self._kr
+        x = np.zeros((6, 1))
+        x[:3, 0] = p
+        if keep_velocity:
+            x[3:] = kp.x[3:]
+        kp.x = x
+        kp.P = self._P0p.copy()
+        xr = np.zeros((6, 1))
+        if keep_velocity:
+            xr[3:] = kr.x[3:]
+        kr.x = xr
+        kr.P = self._P0r.copy()
+        self._R_hat = R.copy()
+        self._t = t
+        self._t_prev = t
+        self._cand.clear()
+
+    @staticmethod
+    def _valid(position, rotation) -> tuple[np.ndarray | None, np.ndarray | None]:
+        try:
+            p = np.asarray(position, dtype=float)
+            R = np.asarray(rotation, dtype=float)
+        except (TypeError, ValueError):
+            return None, None
+        if p.shape != (3,) or R.shape != (3, 3) or not (np.isfinite(p).all() and np.isfinite(R).all()):
+            return None, None
+        if not np.abs(p).max() <= _MAX_COORD:  # keeps every innovation finite
+            return None, None
+        # a rotation (float32 rounding is fine): |R^T R - I| small and det > 0
+        if not (np.abs(R.T @ R - _EYE3).max() <= _ORTHO_TOL and np.linalg.det(R) > 0.0):
+            return None, None
+        return p, R
+
+    # ------------------------------------------------------------------ real-time path
+
+    def update(self, t: float, position: np.ndarray, rotation: np.ndarray) -> FilterUpdate:
+        """Filter one sample (time ``t`` [s], position [m] (3,), rotation matrix (3, 3)).
+
+        Never raises, never returns NaN or infinity: non-finite or misshapen input, a
+        position coordinate beyond 10 km, a ``rotation`` that is not a rotation matrix
+        (largest entry of ``|R^T R - I|`` over 1e-3, or ``det R <= 0``), and a time not
+        later than the previous sample's are GATED (reason INVALID or TIME) and leave
+        the filter as it was.
+        """
+        t0 = time.perf_counter()
+        p, R = self._valid(position, rotation)
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            t = math.nan
+        if p is None:
+            return self._gated(t0, t, GateReason.INVALID)
+        if not math.isfinite(t) or t <= self._t_prev:
+            return self._gated(t0, t, GateReason.TIME)
+        c = self.config
+        if self._t is None or t - self._t > c.prediction_restart_after:
+            if self._t is not None:
+                log.info("pose filter restarts after a %.3f s gap: re-anchor", t - self._t)
+            self._restart(t, p, R, keep_velocity=False)
+            return self._result(t0, FilterStatus.INIT, t)
+
+        kp, kr = self._kp, self._kr
+        dt = t - self._t
+        dt_mean = min(dt, c.prediction_max_gap)
+        # keep the posterior: a gated sample must leave no trace
+        xp, Pp, xr, Pr, R_hat = kp.x, kp.P, kr.x, kr.P, self._R_hat
+
+        # ---- predict both (filterpy assigns new x, P: the saved ones stay intact)
+        self._cvp.set(dt_mean, dt)
+        self._cvr.set(dt_mean, dt)
+        kp.predict(F=self._cvp.F, Q=self._cvp.Q)
+        kr.predict(F=self._cvr.F, Q=self._cvr.Q)
+        # orientation: fold the predicted angle into the reference (theta -> 0)
+        R_pred = R_hat @ so3_exp(kr.x[:3, 0])
+        kr.x[:3] = 0.0
+
+        # ---- innovations and gates
+        y_p = p - kp.x[:3, 0]
+        z_r = so3_log(R_pred.T @ R)
+        e_p = math.sqrt(float(y_p @ y_p))
+        e_r = math.sqrt(float(z_r @ z_r))
+        d_p = _quad_inv3(kp.P[:3, :3] + kp.R, y_p)
+        d_r = _quad_inv3(kr.P[:3, :3] + kr.R, z_r)
+        d = max(d_p, d_r)
+        reason = None
+        if e_p > c.gate_position:
+            reason = GateReason.POSITION
+        elif e_r > c.gate_rotation:
+            reason = GateReason.ROTATION
+        elif d > c.gate_mahalanobis:
+            reason = GateReason.MAHALANOBIS
+
+        if reason is not None:
+            kp.x, kp.P, kr.x, kr.P = xp, Pp, xr, Pr  # undo the prediction
+            self._t_prev = t
+            return self._candidate(t0, t, p, R, (e_p, e_r, d_p, d_r), reason)
+
+        # ---- accepted: update, fold, clamp
+        self._cand.clear()
+        kp.update(p)
+        kr.update(z_r)
+        self._R_hat = R_pred @ so3_exp(kr.x[:3, 0])
+        kr.x[:3] = 0.0
+        _clamp_norm(kp.x[3:, 0], c.prediction_max_velocity)
+        _clamp_norm(kr.x[3:, 0], c.prediction_max_angular_velocity)
+        self._t = t
+        self._t_prev = t
+        return self._result(t0, FilterStatus.ACCEPTED, t, (e_p, e_r, d_p, d_r))
+
+    def _candidate(self, t0, t, p, R, inn, reason) -> FilterUpdate:
+        """A gated sample: extend (or start) the run of agreeing gated samples; JUMP when confirmed."""
+        c = self.config
+        cand = self._cand
+        e_p, e_r, d_p, d_r = inn
+        if cand:
+            _, p_last, R_last = cand[-1]
+            dp = p - p_last
+            agree = math.sqrt(float(dp @ dp)) <= c.gate_position and rotation_angle(R_last.T @ R) <= c.gate_rotation
+            if not agree:
+                cand.clear()
+        cand.append((t, p.copy(), R.copy()))
+        if len(cand) >= c.gate_confirm:
+            log.warning(
+                "pose jump confirmed after %d samples: %.3f m, %.3f rad (e.g. ARKit relocalisation); "
+                "filter restarted at the new pose: re-anchor",
+                len(cand),
+                e_p,
+                e_r,
+            )
+            self._restart(t, p, R, keep_velocity=True)
+            return self._result(t0, FilterStatus.JUMP, t, inn)
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("gated (%s): %.4f m, %.4f rad, d2 %.1f / %.1f", reason.value, e_p, e_r, d_p, d_r)
+        self._counts[FilterStatus.GATED] += 1
+        est = self._extrapolate(t)
+        return FilterUpdate(
+            FilterStatus.GATED, t, est[0], est[1], est[2], est[3], e_p, e_r, max(d_p, d_r), d_p, d_r, reason,
+            time.perf_counter() - t0,
+        )  # fmt: skip
+
+    def _gated(self, t0: float, t: float, reason: GateReason) -> FilterUpdate:
+        """A sample rejected before any filtering (invalid values or time)."""
+        self._counts[FilterStatus.GATED] += 1
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("gated (%s) at t=%r", reason.value, t)
+        if self._t is None:
+            pos, rot, v, w = np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3)
+        else:
+            pos, rot, v, w = self._extrapolate(t if math.isfinite(t) else self._t)
+        return FilterUpdate(
+            FilterStatus.GATED, t if math.isfinite(t) else 0.0, pos, rot, v, w, 0.0, 0.0, 0.0, 0.0, 0.0, reason,
+            time.perf_counter() - t0,
+        )  # fmt: skip
+
+    def _result(self, t0: float, status: FilterStatus, t: float, inn=(0.0, 0.0, 0.0, 0.0)) -> FilterUpdate:
+        self._counts[status] += 1
+        e_p, e_r, d_p, d_r = inn
+        return FilterUpdate(
+            status, t, self._kp.x[:3, 0].copy(), self._R_hat.copy(), self._kp.x[3:, 0].copy(),
+            self._kr.x[3:, 0].copy(), e_p, e_r, max(d_p, d_r), d_p, d_r, None, time.perf_counter() - t0,
+        )  # fmt: skip
+
+    def _extrapolate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Position, rotation, velocity, angular velocity predicted at ``t`` (clamped to max_gap)."""
+        assert self._t is not None
+        dt = min(max(t - self._t, 0.0), self.config.prediction_max_gap)
+        v = self._kp.x[3:, 0]
+        w = self._kr.x[3:, 0]
+        pos = self._kp.x[:3, 0] + v * dt
+        rot = self._R_hat @ so3_exp(w * dt) if dt > 0.0 else self._R_hat.copy()
+        return pos, rot, v.copy(), w.copy()
+
+    def predict(self, t: float) -> FilterEstimate | None:
+        """The pose predicted at time ``t`` [s] (>= the last update's time).
+
+        Extrapolates from the last accepted sample with the (clamped) velocities for
+        at most ``prediction.max_gap``, then holds there. A ``t`` before the last
+        accepted sample gives the last estimate. Never raises, never NaN.
+
+        Returns:
+            The estimate, or None before the first sample.
+        """
+        if self._t is None:
+            return None
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            t = math.nan
+        if not math.isfinite(t):
+            pos, rot, _, _ = self._extrapolate(self._t + self.config.prediction_max_gap)
+            return FilterEstimate(t=0.0, position=pos, rotation=rot, velocity=np.zeros(3),
+                                  angular_velocity=np.zeros(3), age=math.inf, predicted=True, held=True)  # fmt: skip
+        age = t - self._t
+        held = age > self.config.prediction_max_gap
+        pos, rot, v, w = self._extrapolate(t)
+        if held:
+            v[:] = 0.0
+            w[:] = 0.0
+        return FilterEstimate(t, pos, rot, v, w, max(age, 0.0), age > 0.0, held)

@@ -1,0 +1,614 @@
+"""Differential IK: one QP over joint velocities per control tick.
+
+Structure follows pink/mink: a read-only :class:`Configuration` (q, previous dq,
+EE kinematics), small :class:`Task` classes (``compute_error`` /
+``compute_jacobian``) making the cost, small :class:`Limit` classes
+(``compute_qp_inequalities(configuration, dt)``) making HARD constraints:
+
+- joint position limits as velocity bounds with a braking margin,
+- joint velocity limits, joint acceleration limits,
+- a workspace box and half-spaces on the EE position, linearised per tick,
+  with a braking margin so the wall can always be respected.
+
+The QP is solved by proxsuite's dense solver (warm-started, tight eps) in the
+hot path; :meth:`QPProblem.solve_reference` solves the same problem through
+qpsolvers (daqp) as the solver-agnostic reference the tests cross-check. A
+failed or infeasible solve degrades to a safe command (decelerate within the
+limits), never NaN, and is counted.
+"""
+
+from __future__ import annotations
+
+import abc
+import enum
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .config import ControllerConfig, LimitSpec, ModelSpec, WorkspaceSpec
+from .errors import ConfigError, TeledexError
+from .models import ModelError, find_model
+
+log = logging.getLogger(__name__)
+
+
+class SolverError(TeledexError):
+    """The QP backend is missing or misbehaves (not raised in the control path)."""
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+# ----------------------------------------------------------------------------- kinematics
+@dataclass(frozen=True)
+class EEKinematics:
+    """End-effector pose and Jacobian in the base frame.
+
+    Attributes:
+        position: (3,) [m].
+        rotation: (3, 3).
+        jacobian: (6, n): rows [linear [m/s]; angular [rad/s]] per joint velocity, base frame.
+    """
+
+    position: np.ndarray
+    rotation: np.ndarray
+    jacobian: np.ndarray
+
+
+def _find_frame(model: pin.Model, name: str, field: str) -> int:
+    ids = [i for i, f in enumerate(model.frames) if f.name == name]
+    if not ids:
+        names = sorted({f.name for f in model.frames if f.type in (pin.FrameType.BODY, pin.FrameType.OP_FRAME)})
+        raise ConfigError(field, name, f"a frame of the model: {', '.join(names)}")
+    for kind in (pin.FrameType.OP_FRAME, pin.FrameType.BODY, pin.FrameType.FIXED_JOINT):
+        for i in ids:
+            if model.frames[i].type == kind:
+                return i
+    return ids[0]
+
+
+class KinematicModel:
+    """Pinocchio kinematics of the controlled joints (the others held at fixed values).
+
+    Only 1-DoF joints (revolute, prismatic) can be controlled.
+
+    Attributes:
+        n: Number of controlled joints.
+        joint_names: Their names.
+        lower, upper: Position limits [rad or m] (URDF unless overridden, shrunk by the margin).
+        velocity: Velocity limits [rad/s].
+        acceleration: Acceleration limits [rad/s^2].
+        home: Home configuration of the controlled joints.
+    """
+
+    def __init__(self, spec: ModelSpec, limits: LimitSpec):
+        path = find_model(spec.source, spec.base_dir)
+        try:
+            if path.endswith((".xml", ".mjcf")):
+                model = pin.buildModelFromMJCF(path)
+            else:
+                model = pin.buildModelFromUrdf(path)
+        except Exception as exc:  # noqa: BLE001 - pinocchio raises plain RuntimeError/ValueError
+            raise ModelError(f"Pinocchio cannot load {path}: {exc}") from exc
+        self.path = path
+        names = [model.names[i] for i in range(1, model.njoints)]
+        idx_q, idx_v = [], []
+        for jn in spec.joints:
+            if jn not in names:
+                raise ConfigError("model.joints", jn, f"a joint of {path}: {', '.join(names)}")
+            j = model.joints[model.getJointId(jn)]
+            if j.nq != 1 or j.nv != 1:
+                raise ConfigError("model.joints", jn, "a revolute or prismatic joint (1 DoF; continuous joints are not supported)")
+            idx_q.append(j.idx_q)
+            idx_v.append(j.idx_v)
+        self.idx_q = np.array(idx_q)
+        self.idx_v = np.array(idx_v)
+        self.n = len(idx_q)
+        self.joint_names = tuple(spec.joints)
+        q0 = pin.neutral(model)
+        for jn, val in spec.locked.items():
+            if jn not in names:
+                raise ConfigError(f"model.locked.{jn}", val, f"a joint of {path}: {', '.join(names)}")
+            q0[model.joints[model.getJointId(jn)].idx_q] = val
+        self._q_full = q0
+        ee_parent = _find_frame(model, spec.ee_frame, "model.ee_frame")
+        f = model.frames[ee_parent]
+        placement = f.placement * pin.SE3(np.eye(3), np.asarray(spec.ee_offset, float))
+        self.ee_frame = model.addFrame(pin.Frame("teledex_ee", f.parentJoint, ee_parent, placement, pin.FrameType.OP_FRAME))
+        self.base_frame = _find_frame(model, spec.base_frame, "model.base_frame") if spec.base_frame else 0
+        self.model = model
+        self.data = model.createData()
+        # limits of the controlled joints
+        lo = model.lowerPositionLimit[self.idx_q].copy()
+        hi = model.upperPositionLimit[self.idx_q].copy()
+        if limits.lower is not None:
+            lo = limits.lower.copy()
+        if limits.upper is not None:
+            hi = limits.upper.copy()
+        bad = ~np.isfinite(lo) | ~np.isfinite(hi) | (hi - lo <= 2 * limits.margin)
+        if bad.any():
+            j = int(np.argmax(bad))
+            raise ConfigError("limits.lower/upper", [float(lo[j]), float(hi[j])],
+                              f"finite limits wider than 2 x margin for joint {self.joint_names[j]} (set them in [limits])")
+        self.lower = _readonly(lo + limits.margin)
+        self.upper = _readonly(hi - limits.margin)
+        if limits.velocity is not None:
+            vel = limits.velocity.copy()
+        else:
+            vel = model.velocityLimit[self.idx_v] * limits.velocity_scale
+            if not (np.isfinite(vel) & (vel > 0)).all():
+                raise ConfigError("limits.velocity", vel.tolist(), "positive limits (the URDF has none: set them)")
+        self.velocity = _readonly(vel)
+        self.acceleration = _readonly(limits.acceleration.copy())
+        home = spec.home
+        if home is None:
+            home = np.clip(np.zeros(self.n), self.lower, self.upper)
+        if ((home < self.lower) | (home > self.upper)).any():
+            j = int(np.argmax((home < self.lower) | (home > self.upper)))
+            raise ConfigError("model.home", home.tolist(),
+                              f"inside the limits (joint {self.joint_names[j]}: [{self.lower[j]:.3f}, {self.upper[j]:.3f}] rad, margin included)")
+        self.home = _readonly(np.array(home, dtype=float))
+        self._T_base_inv = None
+        if self.base_frame:
+            pin.framesForwardKinematics(model, self.data, self._full(self.home))
+            T = self.data.oMf[self.base_frame].inverse()
+            if not T.isIdentity(1e-12):  # skip the change of frame when the base is the model root
+                self._T_base_inv = T
+
+    def _full(self, q: np.ndarray) -> np.ndarray:
+        qf = self._q_full  # reused buffer: Pinocchio copies what it needs
+        qf[self.idx_q] = q
+        return qf
+
+    def kinematics(self, q: np.ndarray) -> EEKinematics:
+        """EE pose and Jacobian at q (one Pinocchio pass)."""
+        qf = self._full(q)
+        Jf = pin.computeFrameJacobian(self.model, self.data, qf, self.ee_frame, pin.LOCAL_WORLD_ALIGNED)
+        M = self.data.oMf[self.ee_frame]
+        J = Jf[:, self.idx_v]
+        if self._T_base_inv is None:
+            return EEKinematics(M.translation.copy(), M.rotation.copy(), J)
+        Rb = self._T_base_inv.rotation
+        Mb = self._T_base_inv * M
+        J = np.vstack([Rb @ J[:3], Rb @ J[3:]])
+        return EEKinematics(Mb.translation.copy(), Mb.rotation.copy(), J)
+
+    def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """EE (position [m], rotation) at q, base frame."""
+        k = self.kinematics(q)
+        return k.position, k.rotation
+
+
+# ----------------------------------------------------------------------------- configuration, tasks, limits
+@dataclass(frozen=True)
+class Configuration:
+    """Read-only state the tasks and limits see in one tick.
+
+    Attributes:
+        q: Joint positions (n,) [rad].
+        dq: Joint velocities of the previous tick (n,) [rad/s].
+        ee: EE kinematics at q.
+    """
+
+    q: np.ndarray
+    dq: np.ndarray
+    ee: EEKinematics
+
+
+class Task(abc.ABC):
+    """A least-squares objective || W (J dq - e) ||^2."""
+
+    weight: np.ndarray
+
+    @abc.abstractmethod
+    def compute_error(self, configuration: Configuration) -> np.ndarray:
+        """Desired velocity of the task coordinates (k,)."""
+
+    @abc.abstractmethod
+    def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
+        """(k, n)."""
+
+
+class FrameTask(Task):
+    """EE pose tracking: desired twist = feedforward + gain * pose error.
+
+    Args:
+        position_weight, orientation_weight: Weights of the linear and angular rows.
+        gain: Feedback gain [1/s] (limited to 1/dt by the caller).
+    """
+
+    def __init__(self, position_weight: float, orientation_weight: float, gain: float):
+        self.weight = np.array([position_weight] * 3 + [orientation_weight] * 3)
+        self.gain = gain
+        self.target_position = np.zeros(3)
+        self.target_rotation = np.eye(3)
+        self.feedforward = np.zeros(6)
+
+    def set_target(self, position: np.ndarray, rotation: np.ndarray, twist: np.ndarray | None = None) -> None:
+        """Target pose (base frame) and feedforward twist [m/s, rad/s]."""
+        self.target_position = position
+        self.target_rotation = rotation
+        self.feedforward = np.zeros(6) if twist is None else twist
+
+    def compute_error(self, configuration: Configuration) -> np.ndarray:
+        ee = configuration.ee
+        e = np.empty(6)
+        e[:3] = self.target_position - ee.position
+        e[3:] = pin.log3(self.target_rotation @ ee.rotation.T)
+        return self.feedforward + self.gain * e
+
+    def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
+        return configuration.ee.jacobian
+
+
+class PostureTask(Task):
+    """Pull toward a posture: desired dq = gain * (q_home - q)."""
+
+    def __init__(self, home: np.ndarray, weight: float, gain: float):
+        self.home = home
+        self.weight = np.full(len(home), weight)
+        self.gain = gain
+        self._eye = np.eye(len(home))
+
+    def compute_error(self, configuration: Configuration) -> np.ndarray:
+        return self.gain * (self.home - configuration.q)
+
+    def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
+        return self._eye
+
+
+@dataclass(frozen=True)
+class Inequalities:
+    """Constraints from one limit: ``lower <= G dq <= upper`` (G None: a box on dq)."""
+
+    G: np.ndarray | None
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+class Limit(abc.ABC):
+    """A hard constraint on the next joint velocity."""
+
+    @abc.abstractmethod
+    def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
+        """Constraints for a step of dt [s]."""
+
+
+class JointVelocityLimit(Limit):
+    """|dq| <= v_max [rad/s]."""
+
+    def __init__(self, velocity: np.ndarray):
+        self.velocity = velocity
+
+    def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
+        return Inequalities(None, -self.velocity, self.velocity)
+
+
+class JointAccelerationLimit(Limit):
+    """|dq - dq_prev| <= a_max dt."""
+
+    def __init__(self, acceleration: np.ndarray):
+        self.acceleration = acceleration
+
+    def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
+        d = self.acceleration * dt
+        return Inequalities(None, configuration.dq - d, configuration.dq + d)
+
+
+class JointPositionLimit(Limit):
+    """q + dq dt within [lower, upper], and |dq| small enough to brake before the limit.
+
+    Braking bound: dq <= sqrt(a d) with d the distance to the limit. Decelerating
+    at a/2 in continuous time, it stays feasible together with the
+    acceleration limit in discrete time (the next tick's bounds always overlap).
+    """
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, acceleration: np.ndarray):
+        self.lower, self.upper, self.acceleration = lower, upper, acceleration
+
+    def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
+        q = configuration.q
+        up = np.maximum(self.upper - q, 0.0)
+        down = np.maximum(q - self.lower, 0.0)
+        hi = np.minimum(up / dt, np.sqrt(self.acceleration * up))
+        lo = -np.minimum(down / dt, np.sqrt(self.acceleration * down))
+        return Inequalities(None, lo, hi)
+
+
+class WorkspaceLimit(Limit):
+    """EE position in a box and half-spaces (base frame), linearised: p + Jp dq dt.
+
+    Near a wall the EE speed toward it is bounded by sqrt(2 a d) (a the
+    assumed Cartesian deceleration), so the accelerating joints can stop in time.
+    Outside the box (e.g. started there) motion further out is forbidden.
+    """
+
+    def __init__(self, spec: WorkspaceSpec):
+        self.min, self.max = spec.min, spec.max
+        hs = spec.halfspaces
+        norms = np.linalg.norm(hs[:, :3], axis=1, keepdims=True) if len(hs) else np.zeros((0, 1))
+        self.normals = hs[:, :3] / norms if len(hs) else np.zeros((0, 3))
+        self.offsets = hs[:, 3] / norms[:, 0] if len(hs) else np.zeros(0)
+        self.brake = spec.brake_acceleration
+        self.rows = 3 + len(hs)
+
+    def _rate(self, d: np.ndarray, dt: float) -> np.ndarray:
+        d = np.maximum(d, 0.0)
+        return np.minimum(d / dt, np.sqrt(2.0 * self.brake * d))
+
+    def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
+        p = configuration.ee.position
+        Jp = configuration.ee.jacobian[:3]
+        G = np.vstack([Jp, self.normals @ Jp]) if len(self.offsets) else Jp
+        upper = np.concatenate([self._rate(self.max - p, dt), self._rate(self.offsets - self.normals @ p, dt)])
+        lower = np.concatenate([-self._rate(p - self.min, dt), np.full(len(self.offsets), -np.inf)])
+        return Inequalities(G, lower, upper)
+
+    def contains(self, p: np.ndarray, tol: float = 0.0) -> bool:
+        return bool((p >= self.min - tol).all() and (p <= self.max + tol).all()
+                    and (self.normals @ p <= self.offsets + tol).all())
+
+    def project(self, p: np.ndarray) -> np.ndarray:
+        """Nearest point of the box, then pushed inside each half-space (a safe target)."""
+        p = np.clip(p, self.min, self.max)
+        for n, d in zip(self.normals, self.offsets):
+            over = n @ p - d
+            if over > 0:
+                p = np.clip(p - over * n, self.min, self.max)
+        return p
+
+
+# ----------------------------------------------------------------------------- the QP
+@dataclass(frozen=True)
+class QPProblem:
+    """min 1/2 x^T H x + g^T x  s.t.  l <= C x <= u,  lb <= x <= ub."""
+
+    H: np.ndarray
+    g: np.ndarray
+    C: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+
+    def solve_reference(self, solver: str = "daqp") -> np.ndarray | None:
+        """Solve with qpsolvers (the solver-agnostic reference); None if it fails."""
+        import qpsolvers
+
+        finite_u = np.isfinite(self.u)
+        finite_l = np.isfinite(self.l)
+        G = np.vstack([self.C[finite_u], -self.C[finite_l]])
+        h = np.concatenate([self.u[finite_u], -self.l[finite_l]])
+        try:
+            return qpsolvers.solve_qp(self.H, self.g, G, h, lb=self.lb, ub=self.ub, solver=solver)
+        except Exception as exc:  # noqa: BLE001 - any backend failure means "no reference"
+            log.debug("reference solve failed: %s", exc)
+            return None
+
+
+class IKStatus(enum.Enum):
+    OK = "ok"  #: solved
+    FALLBACK = "fallback"  #: solver failed or infeasible: decelerating within the limits
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """One tick of the IK.
+
+    Attributes:
+        dq: Joint velocity to apply for dt (n,) [rad/s], within every limit.
+        q: q + dq dt (n,) [rad], within the position limits.
+        status: OK or FALLBACK.
+        solve_time: Time spent in the QP solver [s].
+        compute_time: Time spent in the whole step [s].
+    """
+
+    dq: np.ndarray
+    q: np.ndarray
+    status: IKStatus
+    solve_time: float
+    compute_time: float
+
+
+class DiffIK:
+    """The differential-IK QP for one robot (validated once; the step never raises).
+
+    Args:
+        model: The robot's kinematics.
+        config: The controller file (weights, gains, workspace).
+        dt: Control period [s].
+    """
+
+    def __init__(self, model: KinematicModel, config: ControllerConfig, dt: float):
+        from proxsuite import proxqp
+
+        self.model = model
+        self.dt = dt
+        ik = config.ik
+        self.frame_task = FrameTask(ik.position_weight, ik.orientation_weight, min(ik.gain, 1.0 / dt))
+        self.posture_task = PostureTask(model.home, ik.posture_weight, ik.posture_gain)
+        self.damping = ik.damping
+        self.hold_deceleration = ik.hold_deceleration
+        self.workspace = WorkspaceLimit(config.workspace)
+        self.box_limits: list[Limit] = [
+            JointVelocityLimit(model.velocity),
+            JointAccelerationLimit(model.acceleration),
+            JointPositionLimit(model.lower, model.upper, model.acceleration),
+        ]
+        n = model.n
+        self._proxqp = proxqp
+        self.reset()
+        # The same QP with slack on the workspace rows: used only when the hard one is infeasible
+        # (the joints cannot brake the EE in time; joint limits stay hard, the wall is missed by
+        # the least the physics allows). Penalty: SLACK_WEIGHT * ||s||^2 + SLACK_WEIGHT * sum(s).
+        k = self.workspace.rows
+        self._qp_soft = proxqp.dense.QP(n + k, 0, 2 * k, True)
+        self._qp_soft.settings.eps_abs = 1e-7  # the 1e6 slack weight makes 1e-9 needlessly hard
+        self._qp_soft.settings.eps_rel = 0.0
+        self._qp_soft.settings.max_iter = 1000
+        self._qp_soft.settings.verbose = False
+        self._eye = np.eye(n)
+        self.failures = 0
+        self.soft_solves = 0
+        self.solves = 0
+
+    def reset(self) -> None:
+        """Forget the warm start (a fresh solver): replays start identical."""
+        self._qp = self._proxqp.dense.QP(self.model.n, 0, self.workspace.rows, True)
+        s = self._qp.settings
+        s.eps_abs = 1e-9  # proxsuite's default 1e-5 can return the previous (warm) solution unchanged
+        s.eps_rel = 0.0
+        s.max_iter = 200
+        s.initial_guess = self._proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        s.verbose = False
+        self._initialized = False
+
+    def configuration(self, q: np.ndarray, dq: np.ndarray) -> Configuration:
+        return Configuration(q, dq, self.model.kinematics(q))
+
+    def _box(self, configuration: Configuration) -> tuple[np.ndarray, np.ndarray]:
+        vel, acc, pos = (lim.compute_qp_inequalities(configuration, self.dt) for lim in self.box_limits)
+        slo = np.maximum(vel.lower, pos.lower)  # where the joint may go
+        shi = np.minimum(vel.upper, pos.upper)
+        lo = np.maximum(slo, acc.lower)
+        hi = np.minimum(shi, acc.upper)
+        bad = lo > hi
+        if bad.any():
+            # The state left the feasible set (started outside the limits, or a real robot
+            # lagging): the acceleration limit wins and the joint heads back as fast as allowed.
+            x = np.clip(np.clip(0.0, slo, np.maximum(slo, shi)), acc.lower, acc.upper)
+            lo = np.where(bad, x, lo)
+            hi = np.where(bad, x, hi)
+        return lo, hi
+
+    def problem(self, configuration: Configuration, tracking: bool = True) -> QPProblem:
+        """The QP of this tick (tracking False: only damping, i.e. brake toward rest).
+
+        Cost: sum over tasks of || sqrt(W) (J dq - e) ||^2 + damping || dq ||^2.
+        """
+        if tracking:
+            H = self.damping * self._eye
+            g = np.zeros(self.model.n)
+            for task in (self.frame_task, self.posture_task):
+                J = task.compute_jacobian(configuration)
+                WJ = task.weight[:, None] * J
+                H += J.T @ WJ
+                g -= WJ.T @ task.compute_error(configuration)
+        else:
+            H = self._eye
+            g = np.zeros(self.model.n)
+        lb, ub = self._box(configuration)
+        if not tracking:
+            # brake: the box of a gentler deceleration, the nearest velocity to rest
+            d = self.model.acceleration * self.dt * self.hold_deceleration
+            lb = np.minimum(np.maximum(lb, configuration.dq - d), ub)
+            ub = np.maximum(np.minimum(ub, configuration.dq + d), lb)
+        ws = self.workspace.compute_qp_inequalities(configuration, self.dt)
+        return QPProblem(H, g, ws.G, ws.lower, ws.upper, lb, ub)
+
+    def step(self, q: np.ndarray, dq: np.ndarray, tracking: bool = True) -> IKResult:
+        """One QP; the frame task's target must be set before. Never raises, never NaN."""
+        t0 = time.perf_counter()
+        configuration = self.configuration(q, dq)
+        prob = self.problem(configuration, tracking)
+        t1 = time.perf_counter()
+        x = None
+        if not tracking:
+            # braking: the velocity nearest to rest in the (gentler) box, exact (0 once at rest),
+            # unless it would push the EE through a wall: then the QP decides
+            x = np.clip(np.zeros(self.model.n), prob.lb, prob.ub)
+            Cx = prob.C @ x
+            if (Cx > prob.u).any() or (Cx < prob.l).any():
+                x = None
+        if x is None:
+            x = self._solve(prob)
+        t2 = time.perf_counter()
+        status = IKStatus.OK
+        if x is None:
+            status = IKStatus.FALLBACK
+            self.failures += 1
+            # decelerate: the velocity nearest to rest within the box (acceleration limits included)
+            x = np.clip(np.zeros(self.model.n), prob.lb, prob.ub)
+            if not np.isfinite(x).all():
+                x = np.zeros(self.model.n)
+        x = np.clip(x, prob.lb, prob.ub)
+        q_next = np.clip(q + x * self.dt, self.model.lower, self.model.upper)
+        dq_next = (q_next - q) / self.dt
+        return IKResult(dq_next, q_next, status, t2 - t1, time.perf_counter() - t0)
+
+    SLACK_WEIGHT = 1e6
+
+    def _solve(self, p: QPProblem) -> np.ndarray | None:
+        x = self._solve_hard(p)
+        if x is None:
+            x = self._solve_soft(p)
+            if x is not None:
+                self.soft_solves += 1
+        return x
+
+    def _solve_soft(self, p: QPProblem) -> np.ndarray | None:
+        n, k = len(p.g), len(p.l)
+        H = np.zeros((n + k, n + k))
+        H[:n, :n] = p.H
+        H[n:, n:] = self.SLACK_WEIGHT * np.eye(k)
+        g = np.concatenate([p.g, np.full(k, self.SLACK_WEIGHT)])
+        I = np.eye(k)
+        C = np.block([[p.C, -I], [p.C, I]])  # C dq - s <= u ;  C dq + s >= l
+        big = 1e20
+        l = np.concatenate([np.full(k, -big), np.maximum(p.l, -big)])
+        u = np.concatenate([np.minimum(p.u, big), np.full(k, big)])
+        lb = np.concatenate([p.lb, np.zeros(k)])
+        ub = np.concatenate([p.ub, np.full(k, big)])
+        qp = self._qp_soft
+        try:
+            qp.init(H, g, None, None, C, l, u, lb, ub)
+            qp.solve()
+        except Exception as exc:  # noqa: BLE001 - never raise in the control path
+            log.warning("proxsuite failed (soft workspace): %s", exc)
+            return None
+        if qp.results.info.status != self._proxqp.QPSolverOutput.PROXQP_SOLVED:
+            return None
+        x = qp.results.x[:n]
+        tol = 1e-6
+        if not np.isfinite(x).all() or (x < p.lb - tol).any() or (x > p.ub + tol).any():
+            return None
+        return x.copy()
+
+    def _solve_hard(self, p: QPProblem) -> np.ndarray | None:
+        self.solves += 1
+        qp = self._qp
+        l = np.maximum(p.l, -1e20)  # proxsuite wants finite bounds
+        u = np.minimum(p.u, 1e20)
+        try:
+            if not self._initialized:
+                qp.init(p.H, p.g, None, None, p.C, l, u, p.lb, p.ub)
+                self._initialized = True
+            else:
+                qp.update(p.H, p.g, None, None, p.C, l, u, p.lb, p.ub, update_preconditioner=False)
+            qp.solve()
+        except Exception as exc:  # noqa: BLE001 - never raise in the control path
+            log.warning("proxsuite failed: %s", exc)
+            self._initialized = False
+            return None
+        info = qp.results.info
+        if info.status != self._proxqp.QPSolverOutput.PROXQP_SOLVED:
+            log.debug("proxsuite status %s after %d iterations", info.status, info.iter)
+            self._initialized = False  # start cold next time
+            return None
+        x = qp.results.x
+        if not np.isfinite(x).all():
+            return None
+        # accept only what satisfies the hard constraints (up to solver tolerance)
+        tol = 1e-6
+        if (x < p.lb - tol).any() or (x > p.ub + tol).any():
+            return None
+        Cx = p.C @ x
+        if (Cx > p.u + tol).any() or (Cx < p.l - tol).any():
+            return None
+        return x.copy()

@@ -1,0 +1,287 @@
+"""The arm pipeline: samples -> filter -> mapping -> trajectory -> IK -> joint command.
+
+:class:`Pipeline` is clock-free: samples and link events are fed in order
+(:meth:`on_sample`, :meth:`on_event`) and :meth:`tick` is called at control
+rate with the tick's time. Live, the loop passes the wall clock; in replay it
+passes trace time, so a replayed trace gives bit-identical output.
+
+The supervisor is part of it: states ``idle`` (not engaged, at rest),
+``tracking`` and ``hold`` (braking to rest within the limits, then holding).
+Stale stream, disconnect, deadman release and gated tracking jumps lead to
+``hold``; recovery re-anchors the mapping, so resuming never jumps.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import ControllerConfig
+from .filter import FilterConfig, FilterStatus, PoseFilter
+from .ik import DiffIK, IKStatus, KinematicModel
+from .link.trace import LinkEvent
+from .link.wire import Sample
+from .mapping import Mapping
+from .trajectory import CartesianTrajectory, TrajectoryStatus
+
+log = logging.getLogger(__name__)
+
+
+class Status(str, enum.Enum):
+    IDLE = "idle"
+    TRACKING = "tracking"
+    HOLD = "hold"
+
+
+def rotation_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
+    import pinocchio as pin
+
+    q = pin.Quaternion(R).coeffs()  # x, y, z, w
+    out = np.array([q[3], q[0], q[1], q[2]])
+    return out if out[0] >= 0 else -out
+
+
+@dataclass(frozen=True)
+class Timings:
+    """Per-stage compute time of one tick [s]."""
+
+    trajectory: float = 0.0
+    ik: float = 0.0
+    qp: float = 0.0
+    total: float = 0.0
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One control tick's output (base frame).
+
+    Attributes:
+        t: Tick time [s] (wall clock live, trace time in replay).
+        q: Commanded joint positions [rad]. dq: commanded velocities [rad/s].
+        ee_pos: EE position at q [m]; ee_quat: its orientation (w, x, y, z).
+        target_pos: Reference position the IK tracked [m] (None when not tracking).
+        status: idle | tracking | hold. reason: why (for hold/idle).
+        ik_fallback: The QP failed this tick and the safe command was used.
+        timings: Compute times (not part of the deterministic output).
+    """
+
+    t: float
+    q: np.ndarray
+    dq: np.ndarray
+    ee_pos: np.ndarray
+    ee_quat: np.ndarray
+    target_pos: np.ndarray | None
+    status: Status
+    reason: str
+    ik_fallback: bool
+    timings: Timings = field(default=Timings(), compare=False)
+
+    def to_json(self) -> dict:
+        """The TICKS line: {"t", "q", "dq", "ee_pos", "ee_quat", "target_pos", "status", "reason"}."""
+        return {
+            "t": self.t,
+            "q": self.q.tolist(),
+            "dq": self.dq.tolist(),
+            "ee_pos": self.ee_pos.tolist(),
+            "ee_quat": self.ee_quat.tolist(),
+            "target_pos": None if self.target_pos is None else self.target_pos.tolist(),
+            "status": self.status.value,
+            "reason": self.reason,
+        }
+
+
+@dataclass
+class Counters:
+    """What happened so far (for summaries and tests)."""
+
+    samples: int = 0
+    gated: int = 0
+    jumps: int = 0
+    engagements: int = 0
+    holds: dict = field(default_factory=dict)
+    ik_fallbacks: int = 0
+    trajectory_errors: int = 0
+
+
+class Pipeline:
+    """The whole arm pipeline for one robot.
+
+    Args:
+        config: Controller file (robot, limits, workspace, gains, mapping, supervisor).
+        filter_config: Filter preset (default: ``filters/default.toml``).
+        rate: Control rate [Hz] (default: the controller file's).
+    """
+
+    def __init__(self, config: ControllerConfig, filter_config: FilterConfig | None = None,
+                 rate: float | None = None):
+        self.config = config
+        self.rate = float(rate or config.rate)
+        self.dt = 1.0 / self.rate
+        self.model = KinematicModel(config.model, config.limits)
+        self.ik = DiffIK(self.model, config, self.dt)
+        self.trajectory = CartesianTrajectory(config.trajectory, self.dt)
+        self.mapping = Mapping(config.mapping)
+        self.filter_config = filter_config or FilterConfig.load("default")
+        self.filter = PoseFilter(self.filter_config)
+        self.sup = config.supervisor
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self, q: np.ndarray | None = None) -> None:
+        """Back to idle at q (default home), at rest."""
+        self.q = np.array(self.model.home if q is None else q, dtype=float)
+        self.dq = np.zeros(self.model.n)
+        self.status = Status.IDLE
+        self.reason = "waiting for the phone"
+        self._conn: int | None = None
+        self._connected = False
+        self._enable_prev = False
+        self._need_edge = self.sup.enable != "always"
+        self._last_accept_t: float | None = None
+        self._last_sample_t: float | None = None
+        self._jump_until: float | None = None
+        self._target: tuple[np.ndarray, np.ndarray] | None = None
+        self._enabled = False
+        self.mapping.release()
+        self.filter.reset()
+        self.ik.reset()
+        self.counters = Counters()
+
+    def _enable(self, s: Sample) -> bool:
+        mode = self.sup.enable
+        return True if mode == "always" else (s.toggle if mode == "toggle" else s.button)
+
+    def _hold(self, reason: str) -> None:
+        if self.status != Status.HOLD or self.reason != reason:
+            log.info("hold: %s", reason)
+            self.counters.holds[reason] = self.counters.holds.get(reason, 0) + 1
+        self.status = Status.HOLD
+        self.reason = reason
+        self.mapping.release()
+        self._target = None
+
+    def _engage(self, t: float) -> None:
+        est = self.filter.predict(t)
+        if est is None:
+            return
+        ee = self.model.kinematics(self.q)
+        self.mapping.engage(est.position, est.rotation, ee.position, ee.rotation)
+        self.trajectory.reset(ee.position, ee.rotation, ee.jacobian @ self.dq)
+        self._target = (ee.position, ee.rotation)
+        self.status = Status.TRACKING
+        self.reason = ""
+        self.counters.engagements += 1
+        log.info("tracking (anchored at t=%.3f s)", t)
+
+    def _set_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
+        p, R = self.mapping.target(position, rotation)
+        p = self.ik.workspace.project(p)
+        self._target = (p, R)
+        self.trajectory.set_target(p, R)
+
+    # ------------------------------------------------------------------ inputs
+    def on_event(self, event: LinkEvent) -> None:
+        """A connect/disconnect of the controlling phone."""
+        if event.kind == "disconnect":
+            self._connected = False
+            if self.status == Status.TRACKING:
+                self._hold("disconnect")
+            elif self.status == Status.IDLE:
+                self.reason = "phone disconnected"
+        elif event.kind == "connect":
+            self._connected = True
+
+    def on_sample(self, s: Sample) -> None:
+        """One accepted phone sample, in arrival order."""
+        self.counters.samples += 1
+        if s.conn != self._conn:  # a new connection: fresh filter, and re-engagement needs an edge
+            self._conn = s.conn
+            self._connected = True
+            self.filter.reset()
+            # engaging needs the enable input seen released, then pressed, on this connection:
+            # a phone that (re)connects with the button held never starts the robot by itself
+            self._need_edge = self.sup.enable != "always"
+            self._enable_prev = self.sup.enable != "always"
+            if self.status == Status.TRACKING:
+                self._hold("reconnect")
+        self._last_sample_t = s.t
+        enabled = self._enable(s)
+        rising = enabled and not self._enable_prev
+        self._enable_prev = enabled
+        self._enabled = enabled
+        if rising:
+            self._need_edge = False
+        upd = self.filter.update(s.t, s.position, s.rotation)
+        if upd.status == FilterStatus.GATED:
+            self.counters.gated += 1
+            return
+        self._last_accept_t = s.t
+        if upd.status == FilterStatus.JUMP:
+            self.counters.jumps += 1
+            self._jump_until = s.t + self.sup.jump_hold
+            if self.status == Status.TRACKING:
+                self._hold("tracking jump")
+            return
+        if self.status == Status.TRACKING:
+            if not enabled:
+                self._hold("deadman released" if self.sup.enable == "button" else "disengaged")
+                return
+            if upd.status == FilterStatus.INIT:  # the filter restarted after a gap: re-anchor there
+                self._engage(s.t)
+                return
+            self._set_target(upd.position, upd.rotation)
+
+    # ------------------------------------------------------------------ the tick
+    def _maybe_engage(self, t: float) -> None:
+        if self.status == Status.TRACKING or not self._enabled or self._need_edge or not self._connected:
+            return
+        if self._jump_until is not None and t < self._jump_until:
+            return
+        if self._last_accept_t is None or t - self._last_accept_t > self.sup.stale_after:
+            return
+        self._jump_until = None
+        self._engage(t)
+
+    def tick(self, t: float) -> Tick:
+        """One control period at time t [s]. Never raises, never returns NaN."""
+        t0 = time.perf_counter()
+        if self.status == Status.TRACKING:
+            last = self._last_accept_t
+            if last is None or t - last > self.sup.stale_after:
+                self._hold("stale stream")
+            elif self._last_sample_t is not None and t - self._last_sample_t > 1.5 / 60.0:
+                est = self.filter.predict(t)  # a missed frame: follow the prediction
+                if est is not None and est.predicted:
+                    self._set_target(est.position, est.rotation)
+        else:
+            self._maybe_engage(t)
+        t1 = time.perf_counter()
+        target_pos = None
+        if self.status == Status.TRACKING:
+            ref = self.trajectory.step()
+            if ref.status == TrajectoryStatus.ERROR:
+                self.counters.trajectory_errors += 1
+            self.ik.frame_task.set_target(ref.position, ref.rotation, ref.twist)
+            target_pos = ref.position
+            t2 = time.perf_counter()
+            res = self.ik.step(self.q, self.dq, tracking=True)
+        else:
+            t2 = time.perf_counter()
+            res = self.ik.step(self.q, self.dq, tracking=False)
+            if self.status == Status.HOLD and self.reason == "deadman released" and not res.dq.any():
+                self.status, self.reason = Status.IDLE, "deadman released"
+        if res.status == IKStatus.FALLBACK:
+            self.counters.ik_fallbacks += 1
+        self.q, self.dq = res.q, res.dq
+        ee_p, ee_R = self.model.fk(self.q)
+        t3 = time.perf_counter()
+        return Tick(
+            t=t, q=self.q, dq=self.dq, ee_pos=ee_p, ee_quat=rotation_to_quat_wxyz(ee_R), target_pos=target_pos,
+            status=self.status, reason=self.reason, ik_fallback=res.status == IKStatus.FALLBACK,
+            timings=Timings(trajectory=t2 - t1, ik=t3 - t2, qp=res.solve_time, total=t3 - t0),
+        )

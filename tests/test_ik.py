@@ -1,0 +1,170 @@
+"""Kinematics and the IK QP on real Pinocchio models from example-robot-data."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from teledex_rt import ConfigError
+from teledex_rt.config import ControllerConfig
+from teledex_rt.ik import Configuration, DiffIK, IKStatus, KinematicModel
+from teledex_rt.trajectory import CartesianTrajectory
+
+ROBOTS = ["xarm7", "panda", "so100"]
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def robot(request):
+    cfg = ControllerConfig.load(request.param)
+    return cfg, KinematicModel(cfg.model, cfg.limits)
+
+
+def _random_q(model, rng):
+    return rng.uniform(model.lower, model.upper)
+
+
+def test_jacobian_matches_finite_differences(robot):
+    cfg, model = robot
+    rng = np.random.default_rng(1)
+    eps = 1e-6
+    for _ in range(10):
+        q = _random_q(model, rng)
+        k = model.kinematics(q)
+        J_fd = np.zeros_like(k.jacobian)
+        for i in range(model.n):
+            dq = np.zeros(model.n)
+            dq[i] = eps
+            p1, R1 = model.fk(q + dq)
+            p0, R0 = model.fk(q - dq)
+            J_fd[:3, i] = (p1 - p0) / (2 * eps)
+            J_fd[3:, i] = pin.log3(R1 @ R0.T) / (2 * eps)  # world-frame angular velocity
+        np.testing.assert_allclose(k.jacobian, J_fd, atol=1e-6)
+
+
+def test_frame_task_error_jacobian_is_consistent(robot):
+    """The task's error decreases at the rate its Jacobian predicts (d e / d dq = -gain J dt)."""
+    cfg, model = robot
+    ik = DiffIK(model, cfg, 1 / 500)
+    rng = np.random.default_rng(2)
+    q = _random_q(model, rng)
+    p, R = model.fk(_random_q(model, rng))
+    ik.frame_task.set_target(p, R)
+    c = Configuration(q, np.zeros(model.n), model.kinematics(q))
+    e0 = ik.frame_task.compute_error(c)
+    J = ik.frame_task.compute_jacobian(c)
+    h = 1e-7
+    for i in range(model.n):
+        dqi = np.zeros(model.n)
+        dqi[i] = h
+        c1 = Configuration(q + dqi, np.zeros(model.n), model.kinematics(q + dqi))
+        de = (ik.frame_task.compute_error(c1) - e0) / h
+        # position rows exactly -gain * J; rotation rows to first order near the target only
+        np.testing.assert_allclose(de[:3], -ik.frame_task.gain * J[:3, i], atol=1e-3 * ik.frame_task.gain)
+
+
+def test_qp_matches_the_qpsolvers_reference_and_respects_every_limit(robot):
+    cfg, model = robot
+    dt = 1 / 500
+    ik = DiffIK(model, cfg, dt)
+    rng = np.random.default_rng(3)
+    compared = 0
+    for trial in range(25):
+        q = _random_q(model, rng)
+        while not ik.workspace.contains(model.fk(q)[0]):  # states the pipeline can be in
+            q = _random_q(model, rng)
+        dq = rng.uniform(-0.1, 0.1, model.n) * model.velocity
+        target = model.fk(_random_q(model, rng))
+        ik.frame_task.set_target(*target)
+        c = ik.configuration(q, dq)
+        prob = ik.problem(c)
+        res = ik.step(q, dq)
+        ref = prob.solve_reference("daqp")
+        if ref is None:  # infeasible: ours must have fallen back safely
+            assert res.status == IKStatus.FALLBACK
+            continue
+        if res.status == IKStatus.OK:
+            np.testing.assert_allclose(res.dq, np.clip(ref, prob.lb, prob.ub), atol=1e-5)
+            compared += 1
+        # hard limits
+        assert (res.q >= model.lower - 1e-12).all() and (res.q <= model.upper + 1e-12).all()
+        assert (np.abs(res.dq) <= model.velocity + 1e-9).all()
+        assert (np.abs(res.dq - dq) <= model.acceleration * dt + 1e-9).all()
+    assert compared >= 20
+
+
+def test_fallback_decelerates_and_never_returns_nan():
+    cfg = ControllerConfig.load("xarm7")
+    model = KinematicModel(cfg.model, cfg.limits)
+    dt = 1 / 500
+    ik = DiffIK(model, cfg, dt)
+    ik.frame_task.set_target(np.array([np.nan, 0, 0]), np.eye(3))  # a poisoned target
+    dq = 0.5 * model.velocity
+    res = ik.step(model.home, dq)
+    assert res.status == IKStatus.FALLBACK and ik.failures == 1
+    assert np.isfinite(res.dq).all() and np.isfinite(res.q).all()
+    assert (np.abs(res.dq) <= np.abs(dq)).all()  # slower than before
+    assert (np.abs(res.dq - dq) <= model.acceleration * dt + 1e-12).all()
+
+
+def test_joint_limit_is_approached_and_never_crossed():
+    cfg = ControllerConfig.load("xarm7")
+    model = KinematicModel(cfg.model, cfg.limits)
+    dt = 1 / 500
+    ik = DiffIK(model, cfg, dt)
+    q, dq = model.home.copy(), np.zeros(model.n)
+    # push joint 4 (elbow, upper limit 3.927) by asking for a far pose: use the posture task alone
+    ik.posture_task.home = model.home.copy()
+    ik.posture_task.home[3] = 10.0
+    ik.posture_task.weight[:] = 1.0
+    ik.frame_task.weight[:] = 0.0
+    qs = []
+    for _ in range(4000):
+        res = ik.step(q, dq)
+        assert (np.abs(res.dq - dq) <= model.acceleration * dt + 1e-9).all()
+        q, dq = res.q, res.dq
+        qs.append(q[3])
+    assert max(qs) <= model.upper[3]
+    assert model.upper[3] - qs[-1] < 0.01  # it got there
+
+
+def test_workspace_box_holds_against_a_target_outside():
+    cfg = ControllerConfig.load("xarm7")
+    model = KinematicModel(cfg.model, cfg.limits)
+    dt = 1 / 500
+    ik = DiffIK(model, cfg, dt)
+    tr = CartesianTrajectory(cfg.trajectory, dt)
+    q, dq = model.home.copy(), np.zeros(model.n)
+    p0, R0 = model.fk(q)
+    tr.reset(p0, R0)
+    far = p0 + np.array([0.0, 0.0, -1.0])  # 1 m down: through the floor of the box (z min 0.08)
+    tr.set_target(far, R0)  # NOT projected: the QP alone must hold the wall
+    zs = []
+    for _ in range(2000):
+        ref = tr.step()
+        ik.frame_task.set_target(ref.position, ref.rotation, ref.twist)
+        res = ik.step(q, dq)
+        q, dq = res.q, res.dq
+        zs.append(model.fk(q)[0][2])
+    assert min(zs) >= cfg.workspace.min[2] - 2e-3
+    assert zs[-1] < cfg.workspace.min[2] + 0.01
+
+
+def test_controller_errors_name_field_and_range(tmp_path):
+    src = open(ControllerConfig.load("xarm7").path).read()
+    cases = [
+        ("acceleration = 12.0", "acceleration = -1.0", "limits.acceleration"),
+        ('ee_frame = "link_eef"', 'ee_frame = "link_typo"', "model.ee_frame"),
+        ('enable = "button"', 'enable = "always_on"', "supervisor.enable"),
+        ("gain = 40.0", "gian = 40.0", "ik.gian"),
+        ("max = [0.65, 0.40, 0.70]", "max = [0.10, 0.40, 0.70]", "workspace.max"),
+        ("home = [0.0, -0.5, 0.0, 0.9, 0.0, 1.4, 0.0]", "home = [0.0, -0.5, 0.0, 9.0, 0.0, 1.4, 0.0]", "model.home"),
+    ]
+    for old, new, field in cases:
+        assert old in src, old
+        p = tmp_path / "bad.toml"
+        p.write_text(src.replace(old, new))
+        with pytest.raises(ConfigError) as e:
+            cfg = ControllerConfig.load(str(p))
+            KinematicModel(cfg.model, cfg.limits)
+        assert field in str(e.value) and "allowed" in str(e.value), str(e.value)
+    with pytest.raises(ConfigError, match="xarm7"):
+        ControllerConfig.load("no_such_robot")

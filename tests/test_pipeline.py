@@ -1,0 +1,184 @@
+"""The arm pipeline end to end on trace time: hard limits on every tick, whatever the phone does."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from teledex_rt.config import ControllerConfig
+from teledex_rt.link import LinkEvent, Sample
+from teledex_rt.loop import replay
+from teledex_rt.pipeline import Pipeline, Status
+
+WS_TOL = 5e-3  #: [m] EE beyond the box allowed: the wall is hard while the joints can brake for it, else missed by the least the joint limits allow
+
+_PIPES: dict = {}
+
+
+def pipeline(robot: str) -> Pipeline:
+    if robot not in _PIPES:
+        _PIPES[robot] = Pipeline(ControllerConfig.load(robot))
+    p = _PIPES[robot]
+    p.reset()
+    return p
+
+
+def _sample(t, seq, conn, p, R, button=True):
+    p = np.array(p, float)
+    R = np.array(R, float)
+    p.flags.writeable = R.flags.writeable = False
+    return Sample(t=t, seq=seq, conn=conn, rotation=R, position=p, button=button)
+
+
+# a stream is a list of segments; each segment is (kind, duration [s], parameters)
+segment = st.one_of(
+    st.tuples(st.just("still"), st.floats(0.05, 0.6), st.just(None)),
+    st.tuples(st.just("reach"), st.floats(0.1, 1.0),
+              st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3)),  # far outside the workspace too
+    st.tuples(st.just("jump"), st.floats(0.1, 0.5), st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3)),
+    st.tuples(st.just("flip"), st.floats(0.1, 0.5), st.sampled_from([0, 1, 2])),  # 180 deg about an axis
+    st.tuples(st.just("oscillate"), st.floats(0.2, 1.0), st.tuples(st.floats(1.0, 15.0), st.floats(0.005, 0.2))),
+    st.tuples(st.just("gap"), st.floats(0.05, 2.0), st.just(None)),
+    st.tuples(st.just("reconnect"), st.floats(0.05, 0.5), st.just(None)),
+    st.tuples(st.just("release"), st.floats(0.05, 0.5), st.just(None)),
+)
+
+
+def build_stream(segments, rate=60.0):
+    items = [LinkEvent(0.0, "connect", "p", 1)]
+    t, seq, conn = 0.01, 0, 1
+    p = np.zeros(3)
+    R = np.eye(3)
+    for kind, dur, par in [("release", 0.1, None), *segments]:  # engaging needs a press
+        n = max(1, int(dur * rate))
+        button = kind != "release"
+        if kind == "gap":
+            t += dur
+            continue
+        if kind == "reconnect":
+            items.append(LinkEvent(t, "disconnect", "p", conn, 1006))
+            conn += 1
+            t += dur
+            items.append(LinkEvent(t, "connect", "p", conn))
+            continue
+        if kind == "jump":
+            p = p + np.array(par)
+        if kind == "flip":
+            axis = np.zeros(3)
+            axis[par] = np.pi
+            R = R @ pin.exp3(axis)
+        start = p.copy()
+        for i in range(n):
+            s = (i + 1) / n
+            if kind == "reach":
+                p = start + (np.array(par) - start) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+            if kind == "oscillate":
+                f, a = par
+                p = start + a * np.sin(2 * np.pi * f * i / rate) * np.array([1.0, 0.6, 0.3])
+                R = pin.exp3(np.array([0.0, 0.0, 3 * a * np.sin(2 * np.pi * f * i / rate)]))
+            seq += 1
+            items.append(_sample(t, seq, conn, p, R, button))
+            t += 1 / rate
+    return items
+
+
+def check_every_tick(pipe: Pipeline, items):
+    m = pipe.model
+    dt = pipe.dt
+    prev = np.zeros(m.n)
+    ws = pipe.config.workspace
+    ticks = 0
+    for tick in replay(items, pipe, tail=0.6):
+        ticks += 1
+        q, dq = tick.q, tick.dq
+        assert np.isfinite(q).all() and np.isfinite(dq).all() and np.isfinite(tick.ee_pos).all()
+        assert (q >= m.lower - 1e-12).all() and (q <= m.upper + 1e-12).all(), q
+        assert (np.abs(dq) <= m.velocity + 1e-9).all(), dq
+        assert (np.abs(dq - prev) <= m.acceleration * dt + 1e-9).all(), (dq - prev) / dt
+        assert (tick.ee_pos >= ws.min - WS_TOL).all() and (tick.ee_pos <= ws.max + WS_TOL).all(), tick.ee_pos
+        prev = dq
+    return ticks
+
+
+@pytest.mark.parametrize("robot", ["xarm7", "so100"])
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(segments=st.lists(segment, min_size=1, max_size=6))
+def test_limits_hold_on_every_tick_for_adversarial_streams(robot, segments):
+    pipe = pipeline(robot)
+    assert check_every_tick(pipe, build_stream(segments)) > 0
+
+
+def test_limits_hold_for_panda_on_a_nasty_fixed_stream():
+    segs = [("reach", 0.5, [2.0, -2.0, -2.0]), ("jump", 0.3, [1.0, 0.0, 0.0]), ("flip", 0.3, 2),
+            ("oscillate", 0.8, (12.0, 0.2)), ("gap", 1.5, None), ("reach", 0.6, [-1, 1, 1]),
+            ("reconnect", 0.2, None), ("reach", 0.5, [0.3, 0.3, 0.3])]
+    check_every_tick(pipeline("panda"), build_stream(segs))
+
+
+def _run(robot, items, tail=0.6):
+    pipe = pipeline(robot)
+    return pipe, list(replay(items, pipe, tail=tail))
+
+
+def test_tracks_a_reach_then_holds_when_the_phone_goes_quiet():
+    items = build_stream([("still", 0.3, None), ("reach", 1.0, [0.0, 0.1, 0.05]), ("still", 0.5, None)])
+    pipe, ticks = _run("xarm7", items, tail=1.0)
+    tracking = [k for k in ticks if k.status == Status.TRACKING]
+    assert tracking
+    # the phone moved +0.1 m in its y (up) and +0.05 in z (toward the operator): robot +z and -x
+    moved = tracking[-1].ee_pos - tracking[0].ee_pos
+    np.testing.assert_allclose(moved, [-0.05, 0.0, 0.1], atol=0.01)
+    last = ticks[-1]
+    assert last.status == Status.HOLD and last.reason == "stale stream"
+    assert np.abs(last.dq).max() < 1e-9  # braked to rest
+    # no jump at engagement: the first tracking ticks barely move
+    assert np.linalg.norm(tracking[1].ee_pos - tracking[0].ee_pos) < 1e-3
+
+
+def test_deadman_release_holds_and_the_next_press_reanchors_without_a_jump():
+    segs = [("still", 0.3, None), ("reach", 0.6, [0.0, 0.1, 0.0]), ("release", 0.4, None),
+            ("reach", 0.5, [0.2, 0.1, 0.0]),  # moved while released... (button held again here)
+            ("still", 0.5, None)]
+    # make the reach after the release start with a fresh press: release -> press edge
+    pipe, ticks = _run("xarm7", build_stream(segs))
+    statuses = [k.status for k in ticks]
+    assert Status.HOLD in statuses or Status.IDLE in statuses
+    reasons = {k.reason for k in ticks}
+    assert "deadman released" in reasons
+    steps = [np.linalg.norm(b.ee_pos - a.ee_pos) for a, b in zip(ticks, ticks[1:])]
+    assert max(steps) < 0.8 / 500 + 1e-4  # never faster than the trajectory limit allows
+    assert pipe.counters.engagements == 2
+
+
+def test_relocalisation_jump_is_gated_and_reanchored():
+    segs = [("still", 0.3, None), ("reach", 0.5, [0.0, 0.05, 0.0]), ("jump", 0.8, [0.25, 0.0, 0.1]),
+            ("reach", 0.5, [0.25, 0.1, 0.1]), ("still", 0.3, None)]
+    pipe, ticks = _run("xarm7", build_stream(segs))
+    assert pipe.counters.jumps == 1
+    assert "tracking jump" in {k.reason for k in ticks}
+    steps = [np.linalg.norm(b.ee_pos - a.ee_pos) for a, b in zip(ticks, ticks[1:])]
+    assert max(steps) < 0.8 / 500 + 1e-4
+    i = next(i for i, k in enumerate(ticks) if k.reason == "tracking jump")
+    back = next(k for k in ticks[i:] if k.status == Status.TRACKING)  # recovered, re-anchored
+    assert back.t - ticks[i].t == pytest.approx(pipe.config.supervisor.jump_hold, abs=0.02)
+    assert pipe.counters.engagements == 2
+
+
+def test_disconnect_holds_and_a_new_connection_needs_a_new_press():
+    items = build_stream([("still", 0.3, None), ("reach", 0.4, [0.0, 0.05, 0.0]), ("reconnect", 0.2, None),
+                          ("still", 0.5, None)])
+    pipe, ticks = _run("xarm7", items)
+    assert "disconnect" in {k.reason for k in ticks}
+    assert ticks[-1].status != Status.TRACKING  # the button was held through: no edge, no engagement
+    assert pipe.counters.engagements == 1
+
+
+def test_replay_is_bit_identical():
+    from teledex_rt.link import read_trace
+    from teledex_rt.link.synth import bundled_trace
+
+    items = list(read_trace(bundled_trace(), events=True))
+    a = [k.to_json() for k in replay(items, pipeline("xarm7"))]
+    b = [k.to_json() for k in replay(items, pipeline("xarm7"))]
+    assert a == b and len(a) > 5000
