@@ -154,6 +154,7 @@ class KinematicModel:
             raise ConfigError("model.home", home.tolist(),
                               f"inside the limits (joint {self.joint_names[j]}: [{self.lower[j]:.3f}, {self.upper[j]:.3f}] rad, margin included)")
         self.home = _readonly(np.array(home, dtype=float))
+        self._last: tuple[np.ndarray, EEKinematics] | None = None
         self._T_base_inv = None
         if self.base_frame:
             pin.framesForwardKinematics(model, self.data, self._full(self.home))
@@ -167,7 +168,15 @@ class KinematicModel:
         return qf
 
     def kinematics(self, q: np.ndarray) -> EEKinematics:
-        """EE pose and Jacobian at q (one Pinocchio pass)."""
+        """EE pose and Jacobian at q (one Pinocchio pass; the last result is reused for the same q)."""
+        last = self._last
+        if last is not None and np.array_equal(last[0], q):
+            return last[1]
+        k = self._kinematics(q)
+        self._last = (q.copy(), k)
+        return k
+
+    def _kinematics(self, q: np.ndarray) -> EEKinematics:
         qf = self._full(q)
         Jf = pin.computeFrameJacobian(self.model, self.data, qf, self.ee_frame, pin.LOCAL_WORLD_ALIGNED)
         M = self.data.oMf[self.ee_frame]
@@ -314,11 +323,11 @@ class JointPositionLimit(Limit):
 
     def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
         q = configuration.q
-        up = np.maximum(self.upper - q, 0.0)
-        down = np.maximum(q - self.lower, 0.0)
-        hi = np.minimum(up / dt, np.sqrt(self.acceleration * up))
-        lo = -np.minimum(down / dt, np.sqrt(self.acceleration * down))
-        return Inequalities(None, lo, hi)
+        n = len(q)
+        d = np.concatenate([self.upper - q, q - self.lower])  # distances up, down (one pass for both)
+        np.maximum(d, 0.0, out=d)
+        r = np.minimum(d * (1.0 / dt), np.sqrt(np.tile(self.acceleration, 2) * d))
+        return Inequalities(None, -r[n:], r[:n])
 
 
 class WorkspaceLimit(Limit):
@@ -338,17 +347,20 @@ class WorkspaceLimit(Limit):
         self.brake = spec.brake_acceleration
         self.rows = 3 + len(hs)
 
-    def _rate(self, d: np.ndarray, dt: float) -> np.ndarray:
-        d = np.maximum(d, 0.0)
-        return np.minimum(d / dt, np.sqrt(2.0 * self.brake * d))
-
     def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
         p = configuration.ee.position
         Jp = configuration.ee.jacobian[:3]
-        G = np.vstack([Jp, self.normals @ Jp]) if len(self.offsets) else Jp
-        upper = np.concatenate([self._rate(self.max - p, dt), self._rate(self.offsets - self.normals @ p, dt)])
-        lower = np.concatenate([-self._rate(p - self.min, dt), np.full(len(self.offsets), -np.inf)])
-        return Inequalities(G, lower, upper)
+        k = len(self.offsets)
+        # distances to every wall: max faces, half-spaces, min faces; then one braking-rate pass
+        d = np.concatenate([self.max - p, self.offsets - self.normals @ p, p - self.min]) if k else \
+            np.concatenate([self.max - p, p - self.min])
+        np.maximum(d, 0.0, out=d)
+        rate = np.minimum(d * (1.0 / dt), np.sqrt((2.0 * self.brake) * d))
+        if not k:
+            return Inequalities(Jp, -rate[3:], rate[:3])
+        G = np.vstack([Jp, self.normals @ Jp])
+        lower = np.concatenate([-rate[3 + k:], np.full(k, -np.inf)])
+        return Inequalities(G, lower, rate[: 3 + k])
 
     def contains(self, p: np.ndarray, tol: float = 0.0) -> bool:
         return bool((p >= self.min - tol).all() and (p <= self.max + tol).all()
