@@ -170,6 +170,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     """Live: phone -> link -> pipeline -> MuJoCo (viewer with a display, else headless)."""
+    import numpy as np
+
     from .link.net import pairing_address
     from .link.server import LinkConfig, LinkServer
     from .loop import ControlLoop, LinkFeed
@@ -218,7 +220,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
         if viewer is not None:
             viewer.close()
     st = stats.summary()
-    print(f"\n{st['ticks']} ticks, {st['misses']} deadline misses, period p99 {st['period_p99_s'] * 1e3:.2f} ms")
+    c = pipe.counters
+    p, _ = pipe.model.fk(pipe.q)
+    print(f"\n{st['ticks']} ticks, {st['misses']} deadline misses, period median {st['period_median_s'] * 1e3:.3f} ms,"
+          f" p99 {st['period_p99_s'] * 1e3:.3f} ms; {c.samples} samples, engaged {c.engagements}x,"
+          f" holds {c.holds or 'none'}; final EE position {np.round(p, 4).tolist()} m")
     return 0
 
 

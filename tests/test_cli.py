@@ -62,3 +62,30 @@ def test_bad_config_on_the_command_line_names_the_field():
     r = subprocess.run(CLI + ["serve", "--port", "0", "--stale-after", "-1"], capture_output=True, text=True,
                        timeout=30)
     assert r.returncode == 2 and "link.stale_after" in r.stderr and "allowed" in r.stderr
+
+
+def test_sim_drives_the_arm_from_a_real_phone_connection():
+    """`teledex-rt sim`, headless: a scripted phone presses the deadman and moves up 5 cm."""
+    from teledex_rt.link.phone import app_frame
+
+    port = free_port()
+    env = dict(os.environ, MUJOCO_GL="egl")
+    env.pop("DISPLAY", None)
+    proc = subprocess.Popen(CLI + ["sim", "--robot", "xarm7", "--headless", "--host", "127.0.0.1", "--port",
+                                   str(port), "--no-qr", "--duration", "5"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        phone = _connect(port)
+        frames = [app_frame(np.eye(3), [0, 0, 0], button=False)] * 20  # released first: engaging needs a press
+        frames += [app_frame(np.eye(3), [0, 0.05 * min(1.0, i / 60), 0], button=True) for i in range(150)]
+        phone.play(frames, rate=60)
+        phone.close()
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out
+    line = [x for x in out.splitlines() if "deadline misses" in x][-1]
+    assert "engaged 1x" in line and "disconnect" in line
+    final = np.array([float(v) for v in line.split("final EE position [")[1].split("]")[0].split(",")])
+    # home EE (0.332, 0, 0.470) m; the phone went 5 cm up (its +y): the robot goes 5 cm up (+z)
+    np.testing.assert_allclose(final, [0.332, 0.0, 0.520], atol=0.006)
