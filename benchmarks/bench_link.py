@@ -165,6 +165,7 @@ def _run(kind: str, rate: float, n: int) -> dict:
         "arrival_to_available_us": _stats(a2v),
         "sent_to_available_us": _stats(s2v),
         "rss_growth_mb": (rss1 - rss0) / 1e6,
+        "samples": {"arrival_to_available_us": a2v[:: max(1, len(a2v) // 4000)].round(1).tolist()},
     }
 
 
@@ -172,14 +173,70 @@ def _stats(x: np.ndarray) -> dict:
     return {"median": float(np.median(x)), "p99": float(np.percentile(x, 99)), "max": float(x.max()), "n": len(x)}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer frames (CI)")
-    ap.add_argument("--json", help="write the results here")
-    args = ap.parse_args()
-    n60, nflood = (300, 2000) if args.quick else (1800, 10000)
-    # warm-up (imports, first connection)
-    _run("ours", 200.0, 100)
+def _frames(n: int) -> list[str]:
+    from teledex_rt.link.phone import app_frame
+    from teledex_rt.link.synth import bundled_hand
+
+    hand = bundled_hand()
+    R = np.eye(3) + 1e-7  # float32-like rounding, as the app sends
+    return [json.dumps(app_frame(R, [i * 1e-6, 0.0, 0.0], button=True, world_landmarks=hand[(i // 3) % len(hand)],
+                                 landmarks=hand[(i // 3) % len(hand)] + 0.5)) for i in range(n)]
+
+
+def compare_teledex(n: int) -> dict:
+    """Per-frame handling, in process, same frames: teledex 0.0.7 (json.loads + _process_data) vs ours
+    (strict parse + validation + the Session's teledex-shaped copy). Not end to end: what each does per frame."""
+    import time as _t
+
+    from teledex_rt.link.wire import FrameParser
+
+    texts = _frames(n)
+    out: dict = {"frames": n}
+    parser = FrameParser()
+    ours = []
+    from teledex_rt.session import Session
+
+    sess = Session(port=0, show_qr=False)
+    for k, t in enumerate(texts):
+        a = _t.perf_counter()
+        smp = parser.parse(t, 0.0, 1).sample
+        sess._data(smp, np.zeros(3), None)
+        ours.append(_t.perf_counter() - a)
+    out["ours_us"] = _stats(np.array(ours[100:]) * 1e6)
+    try:
+        import teledex  # noqa: F401  (0.0.7 from PyPI: the package the app's users have)
+        from teledex.main import Session as TSession
+    except Exception as exc:  # noqa: BLE001
+        out["teledex"] = f"teledex not installed ({exc}): pip install teledex==0.0.7"
+        return out
+    ts = TSession.__new__(TSession)  # no server, no port killing: only its per-frame path
+    TSession.__init__(ts, port=0, show_qr=False)
+    theirs = []
+    for t in texts:
+        a = _t.perf_counter()
+        ts._process_data(json.loads(t))
+        ts._call_handlers()
+        theirs.append(_t.perf_counter() - a)
+    out["teledex_us"] = _stats(np.array(theirs[100:]) * 1e6)
+    out["ratio_median_ours_over_teledex"] = out["ours_us"]["median"] / out["teledex_us"]["median"]
+    # what teledex lets through: count frames our validation drops, fed to it
+    bad = ['{"rotation": [[1,0,0],[0,1,0],[0,0,1]], "position": [NaN, 0, 0]}',
+           '{"rotation": [[2,0,0],[0,2,0],[0,0,2]], "position": [0, 0, 0]}',
+           '{"rotation": [[1,0,0],[0,1,0],[0,0,1]], "position": [1e300, 0, 0]}']
+    passed = 0
+    for b in bad:
+        try:
+            ts._process_data(json.loads(b))
+            passed += 1
+        except Exception:  # noqa: BLE001
+            pass
+    out["teledex_accepts_bad_frames"] = f"{passed} of {len(bad)} (NaN position, scaled rotation, 1e300 m)"
+    return out
+
+
+def run(quick: bool = False) -> dict:
+    n60, nflood = (300, 2000) if quick else (1800, 10000)
+    _run("ours", 200.0, 100)  # warm-up (imports, first connection)
     results = []
     for rate, n in ((60.0, n60), (1000.0, nflood)):
         for kind in ("bare", "ours"):
@@ -193,17 +250,43 @@ def main() -> None:
             f"| {a['median']:.0f} / {a['p99']:.0f} / {a['max']:.0f} | {s['median']:.0f} / {s['p99']:.0f} / "
             f"{s['max']:.0f} | {r['rss_growth_mb']:+.1f} |"
         )
+    ratios = {}
     for rate in (60.0, 1000.0):
         ours = next(r for r in results if r["kind"] == "ours" and r["rate_hz"] == rate)
         bare = next(r for r in results if r["kind"] == "bare" and r["rate_hz"] == rate)
-        ratio_a = ours["sent_to_available_us"]["p99"] / bare["sent_to_available_us"]["p99"]
-        ratio_m = ours["sent_to_available_us"]["median"] / bare["sent_to_available_us"]["median"]
-        rows.append(f"\n{rate:.0f} Hz: sent->available ours / bare websockets: median x{ratio_m:.2f}, p99 x{ratio_a:.2f}")
-    print("\n".join(rows))
+        ratios[f"link_{rate:.0f}hz_sent_to_available_p99_ours_over_bare"] = (
+            ours["sent_to_available_us"]["p99"] / bare["sent_to_available_us"]["p99"])
+        ratios[f"link_{rate:.0f}hz_sent_to_available_median_ours_over_bare"] = (
+            ours["sent_to_available_us"]["median"] / bare["sent_to_available_us"]["median"])
+    rows.append("")
+    rows += [f"- {k}: x{v:.2f}" for k, v in ratios.items()]
+    cmp = compare_teledex(1000 if quick else 5000)
+    if "teledex_us" in cmp:
+        rows.append(f"- per-frame handling in process (same frames): ours {cmp['ours_us']['median']:.0f} us median / "
+                    f"{cmp['ours_us']['p99']:.0f} p99, teledex 0.0.7 {cmp['teledex_us']['median']:.0f} / "
+                    f"{cmp['teledex_us']['p99']:.0f}: ours/teledex x{cmp['ratio_median_ours_over_teledex']:.2f} "
+                    f"(ours validates every field; teledex accepts {cmp['teledex_accepts_bad_frames']})")
+        ratios["frame_handling_median_ours_over_teledex"] = cmp["ratio_median_ours_over_teledex"]
+    else:
+        rows.append(f"- {cmp['teledex']}")
+    ours60 = next(r for r in results if r["kind"] == "ours" and r["rate_hz"] == 60.0)
+    return {"suite": "link", "config": {"frames": "app frames with a hand (~3 KB), bundled real landmarks",
+                                       "client": "separate process", "baseline": "bare websockets + json.loads"},
+            "results": results, "teledex_0_0_7": cmp, "ratios": ratios, "table": "\n".join(rows),
+            "headline": {"link_arrival_to_available_p99_us": ours60["arrival_to_available_us"]["p99"]}}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer frames (CI)")
+    ap.add_argument("--json", help="write the results here")
+    args = ap.parse_args()
+    out = run(args.quick)
+    print(out["table"])
     print(f"\nmachine: {os.cpu_count()} cores, Python {sys.version.split()[0]}")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
+            json.dump(out, f, indent=2)
 
 
 if __name__ == "__main__":

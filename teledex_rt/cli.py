@@ -4,6 +4,7 @@
     teledex-rt sim --robot xarm7                                     phone -> pipeline -> MuJoCo
     teledex-rt replay TRACE --robot xarm7 --out TICKS.jsonl          the pipeline on trace time
     teledex-rt demo [--robot R] [--link] [--out DIR]                 bundled stream -> pipeline -> MuJoCo, headless
+    teledex-rt bench [--quick] [--out DIR] [--check BASELINE.json]  latency and jitter benchmarks
     teledex-rt trace FILE.jsonl                                      what a trace holds
 """
 
@@ -17,7 +18,7 @@ import sys
 import threading
 import time
 
-from .errors import TeledexError
+from .errors import ConfigError, TeledexError
 
 log = logging.getLogger("teledex_rt.cli")
 
@@ -228,6 +229,17 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    _headless_gl()
+    from .bench import SUITES, run
+
+    suites = tuple(args.suite) if args.suite else SUITES
+    for name in suites:
+        if name not in SUITES:
+            raise ConfigError("--suite", name, " | ".join(SUITES))
+    return run(args.quick, args.out, suites, args.check)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="teledex-rt", description="Robot-side runtime for phone teleoperation.")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: everything)")
@@ -271,6 +283,13 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--no-qr", action="store_true")
     m.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
     m.set_defaults(func=cmd_sim)
+
+    b = sub.add_parser("bench", help="every latency/jitter benchmark: results.json, report.md, plots")
+    b.add_argument("--quick", action="store_true", help="short run (CI, under a minute)")
+    b.add_argument("--out", default="bench-out", help="output folder")
+    b.add_argument("--suite", action="append", help="only these suites (repeatable): link e2e loop arm hand")
+    b.add_argument("--check", metavar="BASELINE.json", help="fail when a ratio regressed past the baseline's margin")
+    b.set_defaults(func=cmd_bench)
 
     t = sub.add_parser("trace", help="summarise a trace file")
     t.add_argument("trace")

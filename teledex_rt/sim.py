@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from .config import ControllerConfig
 from .models import find_model
 
@@ -12,8 +14,9 @@ def sim_robot(config: ControllerConfig, control_dt: float, connect: bool = True)
     from .robot.mujoco_scene import build_scene
 
     path = find_model(config.model.source, config.model.base_dir)
+    substeps = max(1, math.ceil(control_dt / 0.002 - 1e-9))  # physics step <= 2 ms, dividing the period
     model = build_scene(path, config.model.joints, config.model.home, kp=config.sim.kp, kv=config.sim.kv,
-                        armature=config.sim.armature)
+                        armature=config.sim.armature, timestep=control_dt / substeps)
     robot = MujocoRobot(model, config.model.joints, control_dt)
     if connect:
         robot.connect()

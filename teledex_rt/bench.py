@@ -1,0 +1,204 @@
+"""``teledex-rt bench``: every benchmark suite in one run, with a report and a regression gate.
+
+Suites live in ``benchmarks/bench_<name>.py`` of the checkout; each has
+``run(quick) -> dict`` with ``suite``, ``config`` (seed, trace, robot,
+presets), ``table`` (markdown), ``headline`` (the figures the README quotes),
+optional ``ratios`` (ours / a baseline measured in the same run: lower is
+better) and optional ``results[*].samples`` (raw timings for the plots).
+
+Outputs in ``--out DIR``: ``results.json``, ``report.md``, ``*.png``.
+``--check baseline.json`` fails (exit 1) when a ratio regressed past the
+baseline's margin; absolute times are never compared.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import logging
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+from .errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+BENCH_DIR = Path(__file__).resolve().parent.parent / "benchmarks"
+SUITES = ("link", "e2e", "loop", "arm", "hand")
+
+
+def _load(name: str):
+    path = BENCH_DIR / f"bench_{name}.py"
+    if not path.is_file():
+        return None
+    spec = importlib.util.spec_from_file_location(f"teledex_bench_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(BENCH_DIR))
+    try:
+        spec.loader.exec_module(mod)
+    finally:
+        sys.path.remove(str(BENCH_DIR))
+    return mod if hasattr(mod, "run") else None
+
+
+def machine() -> dict:
+    import numpy
+
+    info = {"python": sys.version.split()[0], "platform": platform.platform(), "cores": os.cpu_count(),
+            "processor": platform.processor() or platform.machine(), "numpy": numpy.__version__}
+    try:
+        import psutil
+
+        info["memory_gb"] = round(psutil.virtual_memory().total / 1e9, 1)
+    except ImportError:
+        pass
+    for pkg in ("pin", "proxsuite", "ruckig", "filterpy", "mujoco", "websockets"):
+        try:
+            info[pkg] = importlib.metadata.version(pkg)
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    return info
+
+
+def _plots(out: Path, results: dict) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    files = []
+    series = []
+    for name, res in results.items():
+        for r in res.get("results", []) if isinstance(res.get("results"), list) else []:
+            for key, vals in (r.get("samples") or {}).items():
+                tags = [str(r[k]) for k in ("kind", "robot", "method") if r.get(k)]
+                if r.get("rate_hz"):
+                    tags.append(f"{r['rate_hz']:.0f} Hz")
+                label = f"{name}: {key} ({', '.join(tags)})" if tags else f"{name}: {key}"
+                series.append((name, label, np.asarray(vals, float)))
+    if series:
+        fig, ax = plt.subplots(figsize=(9, 5))
+        for name, label, v in series:
+            if name == "loop":
+                continue
+            v = np.sort(v)
+            ax.plot(v, np.linspace(0, 1, len(v)), label=label, lw=1.2)
+        ax.set_xscale("log")
+        ax.set_xlabel("latency / compute time [us] (log)")
+        ax.set_ylabel("fraction of samples")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+        ax.set_title("teledex-rt bench: latency and compute CDFs per stage")
+        fig.tight_layout()
+        p = out / "latency_cdf.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        files.append(str(p))
+        loop = [(label, v) for name, label, v in series if name == "loop"]
+        if loop:
+            fig, ax = plt.subplots(figsize=(9, 4))
+            for label, v in loop:
+                ax.plot(np.arange(len(v)), v, lw=0.6, label=label)
+            ax.set_xlabel("tick (subsampled)")
+            ax.set_ylabel("period error [us]")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+            ax.set_title("teledex-rt bench: control-loop period error over time")
+            fig.tight_layout()
+            p = out / "loop_period.png"
+            fig.savefig(p, dpi=110)
+            plt.close(fig)
+            files.append(str(p))
+    return files
+
+
+def check(results: dict, baseline_path: str) -> list[str]:
+    """Regressions of ratios against a baseline file: ``{"margin": 0.5, "ratios": {name: value}}``.
+
+    A ratio regresses when it exceeds ``baseline * (1 + margin)`` (ratios are ours / a same-run
+    baseline, lower is better). Missing ratios are reported, not failed (a suite may be skipped).
+    """
+    try:
+        with open(baseline_path) as f:
+            base = json.load(f)
+        margin = float(base.get("margin", 0.5))
+        ref = dict(base["ratios"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError("--check", baseline_path, f'a JSON file {{"margin": 0.5, "ratios": {{...}}}} ({exc})') from None
+    current = {}
+    for res in results.values():
+        current.update(res.get("ratios", {}))
+    failures = []
+    for name, value in ref.items():
+        if name not in current:
+            log.warning("baseline ratio %s was not measured in this run", name)
+            continue
+        if current[name] > value * (1.0 + margin):
+            failures.append(f"{name}: {current[name]:.2f} > baseline {value:.2f} x (1 + {margin})")
+    return failures
+
+
+def run(quick: bool, out_dir: str, suites: tuple[str, ...] = SUITES, check_path: str | None = None,
+        stream=sys.stdout) -> int:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results: dict = {}
+    t0 = time.monotonic()
+    for name in suites:
+        mod = _load(name)
+        if mod is None:
+            results[name] = {"suite": name, "skipped": f"benchmarks/bench_{name}.py not found"}
+            continue
+        stream.write(f"running {name}...\n")
+        stream.flush()
+        ts = time.monotonic()
+        try:
+            res = mod.run(quick)
+        except Exception as exc:  # noqa: BLE001 - one suite failing must not hide the others
+            log.exception("suite %s failed", name)
+            res = {"suite": name, "error": f"{type(exc).__name__}: {exc}"}
+        res["wall_s"] = time.monotonic() - ts
+        results[name] = res
+    doc = {"machine": machine(), "quick": quick, "wall_s": time.monotonic() - t0, "suites": results}
+    with open(out / "results.json", "w") as f:
+        json.dump(doc, f, indent=1, default=float)
+    files = _plots(out, results)
+    lines = [f"# teledex-rt bench{' (quick)' if quick else ''}", "",
+             "Machine: " + ", ".join(f"{k} {v}" for k, v in doc["machine"].items()), "",
+             f"Wall time: {doc['wall_s']:.0f} s", ""]
+    head = {}
+    for name, res in results.items():
+        lines.append(f"## {name}")
+        lines.append("")
+        if "table" in res:
+            cfg = res.get("config")
+            if cfg:
+                lines.append("Inputs: " + ", ".join(f"{k}: {v}" for k, v in cfg.items()))
+                lines.append("")
+            lines.append(res["table"])
+            head.update(res.get("headline", {}))
+        else:
+            lines.append(res.get("error") or res.get("skipped") or "no table")
+        lines.append("")
+    if head:
+        lines += ["## Headline figures", ""] + [f"- {k}: {v:.4g}" if isinstance(v, float) else f"- {k}: {v}"
+                                                for k, v in head.items()] + [""]
+    lines += [f"![{Path(p).stem}]({Path(p).name})" for p in files]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    stream.write("\n".join(lines) + "\n")
+    stream.write(f"\nwrote {out / 'results.json'}, {out / 'report.md'}" + "".join(f", {p}" for p in files) + "\n")
+    rc = 0
+    if any("error" in r for r in results.values()):
+        rc = 1
+    if check_path:
+        failures = check(results, check_path)
+        if failures:
+            stream.write("REGRESSION:\n" + "\n".join(f"  {x}" for x in failures) + "\n")
+            rc = 1
+        else:
+            stream.write(f"ratios within the margins of {check_path}\n")
+    return rc
