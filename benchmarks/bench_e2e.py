@@ -13,9 +13,7 @@ loop only through a bounded queue: memory before and after is reported.
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import subprocess
 import sys
 import threading
@@ -41,13 +39,7 @@ for i in range(n):
 sent = []
 with ScriptedPhone(f"ws://127.0.0.1:{port}/") as phone:
     time.sleep(0.2)
-    t0 = time.perf_counter()
-    for i, f in enumerate(frames):
-        d = t0 + i / rate - time.perf_counter()
-        if d > 0:
-            time.sleep(d)
-        sent.append(time.monotonic())
-        phone.send(f)
+    phone.play(frames, rate, sent_at=sent)
     time.sleep(0.3)
 print(json.dumps(sent))
 """
@@ -127,18 +119,7 @@ def run(quick: bool = False) -> dict:
             "headline": {"e2e_latency_p99_us": results[0]["latency_us"]["p99"]}}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--json")
-    args = ap.parse_args()
-    out = run(args.quick)
-    print(out["table"])
-    print(f"\nmachine: {os.cpu_count()} cores, Python {sys.version.split()[0]}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
-
-
 if __name__ == "__main__":
-    main()
+    from _common import main
+
+    main(run, __doc__)

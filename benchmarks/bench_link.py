@@ -21,7 +21,6 @@ Memory: this process's RSS before and after the flood.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
 import os
@@ -50,13 +49,7 @@ for i in range(n):
 sent = []
 with ScriptedPhone(f"ws://127.0.0.1:{port}/") as phone:
     time.sleep(0.2)
-    t0 = time.perf_counter()
-    for i, f in enumerate(frames):
-        d = t0 + i / rate - time.perf_counter()
-        if d > 0:
-            time.sleep(d)
-        sent.append(time.monotonic())
-        phone.send(f)
+    phone.play(frames, rate, sent_at=sent)
     time.sleep(0.3)
 print(json.dumps(sent))
 """
@@ -276,18 +269,7 @@ def run(quick: bool = False) -> dict:
             "headline": {"link_arrival_to_available_p99_us": ours60["arrival_to_available_us"]["p99"]}}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer frames (CI)")
-    ap.add_argument("--json", help="write the results here")
-    args = ap.parse_args()
-    out = run(args.quick)
-    print(out["table"])
-    print(f"\nmachine: {os.cpu_count()} cores, Python {sys.version.split()[0]}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
-
-
 if __name__ == "__main__":
-    main()
+    from _common import main
+
+    main(run, __doc__)

@@ -11,10 +11,6 @@ sleeping strategy and its CPU cost (process CPU time / wall time).
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import sys
 import time
 
 import numpy as np
@@ -72,18 +68,7 @@ def run(quick: bool = False) -> dict:
                          "loop_1khz_miss_rate": results[1]["miss_rate"]}}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--json")
-    args = ap.parse_args()
-    out = run(args.quick)
-    print(out["table"])
-    print(f"\nstrategy: {STRATEGY}; machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
-
-
 if __name__ == "__main__":
-    main()
+    from _common import main
+
+    main(run, __doc__, "strategy: " + STRATEGY)

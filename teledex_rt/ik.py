@@ -22,7 +22,6 @@ from __future__ import annotations
 import abc
 import enum
 import logging
-import math
 import time
 from dataclasses import dataclass
 
@@ -320,13 +319,14 @@ class JointPositionLimit(Limit):
 
     def __init__(self, lower: np.ndarray, upper: np.ndarray, acceleration: np.ndarray):
         self.lower, self.upper, self.acceleration = lower, upper, acceleration
+        self._acc2 = np.concatenate([acceleration, acceleration])
 
     def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
         q = configuration.q
         n = len(q)
         d = np.concatenate([self.upper - q, q - self.lower])  # distances up, down (one pass for both)
         np.maximum(d, 0.0, out=d)
-        r = np.minimum(d * (1.0 / dt), np.sqrt(np.tile(self.acceleration, 2) * d))
+        r = np.minimum(d * (1.0 / dt), np.sqrt(self._acc2 * d))
         return Inequalities(None, -r[n:], r[:n])
 
 

@@ -132,8 +132,11 @@ class ScriptedPhone:
         except ConnectionClosed:
             return False
 
-    def play(self, frames: Iterable[dict | str], rate: float = 60.0) -> int:
-        """Send frames at ``rate`` [Hz] on a steady schedule; returns how many were sent."""
+    def play(self, frames: Iterable[dict | str], rate: float = 60.0, sent_at: list[float] | None = None) -> int:
+        """Send frames at ``rate`` [Hz] on a steady schedule; returns how many were sent.
+
+        ``sent_at``, if given, receives each frame's ``time.monotonic()`` just before its send [s].
+        """
         period = 1.0 / rate
         t0 = time.perf_counter()
         n = 0
@@ -141,6 +144,8 @@ class ScriptedPhone:
             delay = t0 + i * period - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
+            if sent_at is not None:
+                sent_at.append(time.monotonic())
             if not self.send(frame):
                 break
             n += 1
