@@ -548,15 +548,9 @@ class PoseFilter:
         GATED (reason INVALID or TIME); otherwise it is INIT.
         """
         t0 = time.perf_counter()
-        p, R = self._valid(position, rotation)
-        try:
-            t = float(t)
-        except (TypeError, ValueError):
-            t = math.nan
-        if p is None:
-            return self._gated(t0, t, GateReason.INVALID)
-        if not math.isfinite(t):
-            return self._gated(t0, t, GateReason.TIME)
+        p, R, t, gated = self._checked(t0, t, position, rotation, -math.inf)
+        if gated is not None:
+            return gated
         self.reset()
         self._restart(t, p, R, keep_velocity=False)
         return self._result(t0, FilterStatus.INIT, t)
@@ -578,6 +572,19 @@ class PoseFilter:
         self._t = t
         self._t_prev = t
         self._cand.clear()
+
+    def _checked(self, t0: float, t, position, rotation, t_after: float):
+        """(p, R, t, None) for a valid sample later than ``t_after``, else (None, None, t, GATED result)."""
+        p, R = self._valid(position, rotation)
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            t = math.nan
+        if p is None:
+            return None, None, t, self._gated(t0, t, GateReason.INVALID)
+        if not math.isfinite(t) or t <= t_after:
+            return None, None, t, self._gated(t0, t, GateReason.TIME)
+        return p, R, t, None
 
     @staticmethod
     def _valid(position, rotation) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -607,15 +614,9 @@ class PoseFilter:
         the filter as it was.
         """
         t0 = time.perf_counter()
-        p, R = self._valid(position, rotation)
-        try:
-            t = float(t)
-        except (TypeError, ValueError):
-            t = math.nan
-        if p is None:
-            return self._gated(t0, t, GateReason.INVALID)
-        if not math.isfinite(t) or t <= self._t_prev:
-            return self._gated(t0, t, GateReason.TIME)
+        p, R, t, gated = self._checked(t0, t, position, rotation, self._t_prev)
+        if gated is not None:
+            return gated
         c = self.config
         if self._t is None or t - self._t > c.prediction_restart_after:
             if self._t is not None:
