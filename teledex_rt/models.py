@@ -9,9 +9,12 @@ folder.
 from __future__ import annotations
 
 import functools
+import hashlib
 import importlib.metadata
 import os
 import re
+import tempfile
+import xml.etree.ElementTree as ET
 
 from .errors import ConfigError, TeledexError
 
@@ -90,3 +93,47 @@ def check_model_path(field: str, value: object) -> str:
     if not isinstance(value, str) or not value:
         raise ConfigError(field, value, 'a path, "package://..." or "erd:<robot>_description/urdf/<file>.urdf"')
     return value
+
+
+def compose_urdf(arm_path: str, hand_path: str, parent_link: str, xyz=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0),
+                 name: str = "arm_hand") -> str:
+    """One URDF with the hand's root link fixed to ``parent_link`` of the arm (meshes made absolute).
+
+    Written once to a cache file named after its content; returns its path. Pinocchio and MuJoCo
+    then load the same file.
+
+    Raises:
+        ConfigError: ``parent_link`` is not a link of the arm, or the two share link/joint names.
+    """
+    arm = ET.fromstring(urdf_with_absolute_meshes(arm_path))
+    hand = ET.fromstring(urdf_with_absolute_meshes(hand_path))
+    arm_links = {e.get("name") for e in arm.findall("link")}
+    if parent_link not in arm_links:
+        raise ConfigError("hand.parent", parent_link, f"a link of {arm_path}: {', '.join(sorted(arm_links))}")
+    hand_links = [e.get("name") for e in hand.findall("link")]
+    clash = (arm_links & set(hand_links)) | ({e.get("name") for e in arm.findall("joint")}
+                                             & {e.get("name") for e in hand.findall("joint")})
+    if clash:
+        raise ConfigError("hand.source", hand_path, f"a hand whose link and joint names differ from the arm's ({sorted(clash)})")
+    children = {e.find("child").get("link") for e in hand.findall("joint")}
+    roots = [n for n in hand_links if n not in children]
+    out = ET.Element("robot", {"name": name})
+    for tree in (arm, hand):
+        for e in tree:
+            if e.tag in ("link", "joint", "material"):
+                out.append(e)
+    mount = ET.SubElement(out, "joint", {"name": f"{roots[0]}_mount", "type": "fixed"})
+    ET.SubElement(mount, "origin", {"xyz": " ".join(f"{v:.9g}" for v in xyz), "rpy": " ".join(f"{v:.9g}" for v in rpy)})
+    ET.SubElement(mount, "parent", {"link": parent_link})
+    ET.SubElement(mount, "child", {"link": roots[0]})
+    text = ET.tostring(out, encoding="unicode")
+    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    folder = os.path.join(tempfile.gettempdir(), "teledex-rt-models")
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, f"{name}-{digest}.urdf")
+    if not os.path.isfile(path):
+        tmp = path + f".{os.getpid()}.tmp"
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)  # atomic: parallel runs never read a half-written file
+    return path
