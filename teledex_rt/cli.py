@@ -122,7 +122,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     else:
         from .demo import run_arm_demo
 
-        summary = run_arm_demo(out_dir=args.out, robot=args.robot, render=not args.no_render)
+        robot = "xarm7_allegro" if args.hand and args.robot == "xarm7" else args.robot
+        summary = run_arm_demo(out_dir=args.out, robot=robot, render=not args.no_render)
     print(summary.text())
     return 0 if summary.ok else 1
 
@@ -255,6 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="the embedded default: bundled phone stream -> pipeline -> MuJoCo, headless")
     d.add_argument("--robot", default="xarm7", help="controller name or .toml path (default xarm7)")
+    d.add_argument("--hand", action="store_true",
+                   help="dexterous mode: the Allegro hand on the xArm7, fingers retargeted from the stream's landmarks")
     d.add_argument("--link", action="store_true",
                    help="instead: the stream over a loopback WebSocket into the teledex-compatible Session API")
     d.add_argument("--speed", type=float, default=1.0, help="--link: playback speed of the bundled 12 s stream")

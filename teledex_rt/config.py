@@ -240,6 +240,19 @@ class SimSpec:
 
 
 @dataclass(frozen=True)
+class HandMountSpec:
+    """[hand]: a dexterous hand on the arm's flange, driven by the retargeter."""
+
+    config: str  #: hand file: controllers/hands/<name>.toml or a path
+    parent: str  #: arm link the hand's root is fixed to
+    xyz: np.ndarray  #: mount offset [m] in the parent link
+    rpy: np.ndarray  #: mount rotation [rad]
+    kp: float  #: MuJoCo servo gain of the finger joints [N m/rad]
+    kv: float  #: [N m s/rad]
+    armature: float  #: [kg m^2]
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     """A whole controller file."""
 
@@ -254,6 +267,7 @@ class ControllerConfig:
     supervisor: SupervisorSpec
     sim: SimSpec
     rate: float  #: control rate [Hz]
+    hand: HandMountSpec | None = None
 
     @staticmethod
     def load(name_or_path: str | os.PathLike) -> "ControllerConfig":
@@ -364,6 +378,22 @@ class ControllerConfig:
             armature=t.vector("armature", 0.1, n, 0.0, 100.0, "kg m^2"),
         )
         t.finish()
+
+        hand = None
+        if top.has("hand"):
+            t = top.sub("hand")
+            hs = t.sub("sim")
+            hand = HandMountSpec(
+                config=t.string("config", None),
+                parent=t.string("parent", None),
+                xyz=t.vector("xyz", [0.0, 0.0, 0.0], 3, -1.0, 1.0, "m"),
+                rpy=t.vector("rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad"),
+                kp=hs.number("kp", 3.0, 1e-4, 1e5, "N m/rad"),
+                kv=hs.number("kv", 0.1, 0.0, 1e4, "N m s/rad"),
+                armature=hs.number("armature", 0.001, 0.0, 10.0, "kg m^2"),
+            )
+            hs.finish()
+            t.finish()
         top.finish()
         return ControllerConfig(name, str(path), model, limits, workspace, trajectory, ik, mapping, supervisor,
-                                sim, rate)
+                                sim, rate, hand)

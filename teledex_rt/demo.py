@@ -217,10 +217,12 @@ class ArmDemoSummary:
     ik_fallbacks: int = 0
     digest: str = ""
     files: list = field(default_factory=list)
+    hand: dict = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
-        return self.ticks > 0 and self.joint_margin_rad >= 0.0 and self.engagements > 0
+        hand_ok = not self.hand or self.hand["limit_violations"] == 0
+        return self.ticks > 0 and self.joint_margin_rad >= 0.0 and self.engagements > 0 and hand_ok
 
     def text(self) -> str:
         st = ", ".join(f"{k} {v:.1f} s" for k, v in self.status_time.items())
@@ -237,6 +239,12 @@ class ArmDemoSummary:
             f"  tick compute (filter excluded): median {self.tick_us[0]:.0f} us, p99 {self.tick_us[1]:.0f} us",
             f"  command stream digest: {self.digest}",
         ]
+        if self.hand:
+            h = self.hand
+            lines.insert(-1, f"  hand ({h['name']}, {h['joints']} joints): {h['detections']} detections retargeted,"
+                             f" retarget median {h['retarget_us'][0]:.0f} us / p99 {h['retarget_us'][1]:.0f} us;"
+                             f" limit violations {h['limit_violations']}; largest finger step per tick"
+                             f" {h['max_step_rad']:.4f} rad; closest thumb-index {h['min_pinch_mm']:.1f} mm")
         lines += [f"  wrote {f}" for f in self.files]
         return "\n".join(lines)
 
@@ -262,14 +270,28 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
     items = list(read_trace(trace or bundled_trace(), events=True))
     digest = hashlib.sha256()
     rows = []
+    hand_times: list[float] = []
+    if pipe.hand is not None:  # time the retargeter on the detections it solves
+        from .hand.retarget import RetargetStatus
+
+        step = pipe.hand.step
+
+        def timed_step(*a, **k):
+            res = step(*a, **k)
+            if res.status == RetargetStatus.OK:
+                hand_times.append(res.compute_time)
+            return res
+
+        pipe.hand.step = timed_step
     frame = None
     t_render = 5.0 + items[0].t
     for tick in replay(items, pipe, robot=sim):
         digest.update(json.dumps(tick.to_json(), separators=(",", ":")).encode())
         if tick.target_pos is not None:
             sim.set_target(tick.target_pos, tick.ee_quat)
-        meas = sim.read_state().q
-        rows.append((tick.t, tick.ee_pos, tick.target_pos, tick.status, tick.q, meas, tick.timings.total))
+        meas = sim.read_state().q[: len(tick.q)]
+        rows.append((tick.t, tick.ee_pos, tick.target_pos, tick.status, tick.q, meas, tick.timings.total,
+                     tick.hand_q))
         if render and frame is None and tick.t >= t_render and tick.status == Status.TRACKING:
             frame = sim.render(width=640, height=480)
     s = ArmDemoSummary(robot=robot, ticks=len(rows), rate=pipe.rate)
@@ -291,6 +313,22 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
     tt = np.array([r[6] for r in rows]) * 1e6
     s.tick_us = (float(np.median(tt)), float(np.percentile(tt, 99)))
     s.digest = digest.hexdigest()[:16]
+    if pipe.hand is not None:
+        from .hand.retarget import RetargetStatus
+
+        hq = np.array([r[7] for r in rows])
+        h = pipe.hand
+        last = h.last
+        s.hand = {
+            "name": h.config.name, "joints": h.n,
+            "detections": int(h.counts[RetargetStatus.OK]),
+            "limit_violations": int(((hq < h.lower - 1e-12) | (hq > h.upper + 1e-12)).sum()),
+            "max_step_rad": float(np.abs(np.diff(hq, axis=0)).max()),
+            "min_pinch_mm": float(min(h.pinch_distances(q)[0] for q in hq[:: 25]) * 1e3),
+            "retarget_us": (float(np.median(hand_times) * 1e6), float(np.percentile(hand_times, 99) * 1e6))
+            if hand_times else (0.0, 0.0),
+        }
+        del last
     s.files.append(_plot_arm(os.path.join(out_dir, "demo_arm.png"), rows, robot))
     if frame is not None:
         from PIL import Image
@@ -312,8 +350,16 @@ def _plot_arm(path: str, rows: list, robot: str) -> str:
     ee = np.array([r[1] for r in rows])
     ref = np.array([r[2] if r[2] is not None else np.full(3, np.nan) for r in rows])
     status = [r[3].value for r in rows]
-    fig, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
-    for k, ax in enumerate(axes):
+    hand = rows[0][7] is not None
+    fig, axes = plt.subplots(4 if hand else 3, 1, figsize=(9, 8.5 if hand else 6.5), sharex=True)
+    if hand:
+        hq = np.array([r[7] for r in rows])
+        for j, name in ((1, "index flex"), (5, "middle flex"), (13, "thumb")):
+            axes[3].plot(t, hq[:, j], lw=1.0, label=f"joint {j} ({name})")
+        axes[3].set_ylabel("finger [rad]")
+        axes[3].grid(alpha=0.3)
+        axes[3].legend(loc="upper right", fontsize=7, ncol=3)
+    for k, ax in enumerate(axes[:3]):
         ax.plot(t, ref[:, k], color="C1", lw=2.5, alpha=0.6, label="reference (filter + mapping + ruckig)")
         ax.plot(t, ee[:, k], color="C0", lw=1.0, label="EE (IK command)")
         ymin, ymax = ax.get_ylim()

@@ -63,7 +63,7 @@ def replay(items: Iterable[Sample | LinkEvent], pipeline: Pipeline, robot=None, 
             i += 1
         tick = pipeline.tick(t)
         if robot is not None:
-            robot.send_command(tick.q, tick.dq)
+            robot.send_command(*tick.robot_command())
         if on_tick is not None:
             on_tick(tick)
         yield tick
@@ -158,7 +158,7 @@ class ControlLoop:
                 else:
                     self.pipeline.on_sample(it)
             tick = self.pipeline.tick(now)
-            self.robot.send_command(tick.q, tick.dq)
+            self.robot.send_command(*tick.robot_command())
             if on_tick is not None:
                 on_tick(tick)
             self.stats.ticks += 1

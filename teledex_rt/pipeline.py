@@ -80,10 +80,17 @@ class Tick:
     reason: str
     ik_fallback: bool
     timings: Timings = field(default=Timings(), compare=False)
+    hand_q: np.ndarray | None = None  #: finger joint command [rad] (dexterous mode), else None
+
+    def robot_command(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, dq) for the robot: the arm's, then the hand's (its dq 0: a position command)."""
+        if self.hand_q is None:
+            return self.q, self.dq
+        return np.concatenate([self.q, self.hand_q]), np.concatenate([self.dq, np.zeros(len(self.hand_q))])
 
     def to_json(self) -> dict:
-        """The TICKS line: {"t", "q", "dq", "ee_pos", "ee_quat", "target_pos", "status", "reason"}."""
-        return {
+        """The TICKS line: {"t", "q", "dq", "ee_pos", "ee_quat", "target_pos", "status", "reason"[, "hand_q"]}."""
+        out = {
             "t": self.t,
             "q": self.q.tolist(),
             "dq": self.dq.tolist(),
@@ -93,6 +100,9 @@ class Tick:
             "status": self.status.value,
             "reason": self.reason,
         }
+        if self.hand_q is not None:
+            out["hand_q"] = self.hand_q.tolist()
+        return out
 
 
 @dataclass
@@ -129,6 +139,12 @@ class Pipeline:
         self.filter_config = filter_config or FilterConfig.load("default")
         self.filter = PoseFilter(self.filter_config)
         self.sup = config.supervisor
+        self.hand = None
+        if config.hand is not None:
+            from .hand import Retargeter
+            from .sim import resolve_hand_config
+
+            self.hand = Retargeter.from_config(resolve_hand_config(config))
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -151,6 +167,12 @@ class Pipeline:
         self.filter.reset()
         self.ik.reset()
         self.counters = Counters()
+        self.hand_q: np.ndarray | None = None
+        if self.hand is not None:
+            self.hand.reset()
+            self.hand_q = np.array(self.hand.home)
+            self._hand_target = self.hand_q.copy()
+            self._hand_step = self.hand.velocity * self.dt  # per-tick limit of the finger command [rad]
 
     def _enable(self, s: Sample) -> bool:
         mode = self.sup.enable
@@ -210,6 +232,8 @@ class Pipeline:
             if self.status == Status.TRACKING:
                 self._hold("reconnect")
         self._last_sample_t = s.t
+        if self.hand is not None:  # every sample: repeats are cheap, a lost hand holds then opens slowly
+            self._hand_target = self.hand.retarget_sample(s)
         enabled = self._enable(s)
         rising = enabled and not self._enable_prev
         self._enable_prev = enabled
@@ -279,9 +303,14 @@ class Pipeline:
             self.counters.ik_fallbacks += 1
         self.q, self.dq = res.q, res.dq
         ee_p, ee_R = self.model.fk(self.q)
+        if self.hand is not None and self.status == Status.TRACKING:
+            # the fingers follow only while tracking; the 20-30 Hz retargeter output is
+            # spread over the control ticks within the hand's velocity limits
+            self.hand_q = self.hand_q + np.clip(self._hand_target - self.hand_q, -self._hand_step, self._hand_step)
         t3 = time.perf_counter()
         return Tick(
             t=t, q=self.q, dq=self.dq, ee_pos=ee_p, ee_quat=rotation_to_quat_wxyz(ee_R), target_pos=target_pos,
             status=self.status, reason=self.reason, ik_fallback=res.status == IKStatus.FALLBACK,
             timings=Timings(trajectory=t2 - t1, ik=t3 - t2, qp=res.solve_time, total=t3 - t0),
+            hand_q=None if self.hand_q is None else self.hand_q,
         )

@@ -4,8 +4,20 @@ from __future__ import annotations
 
 import math
 
+import os
+
+import numpy as np
+
 from .config import ControllerConfig
-from .models import find_model
+from .models import compose_urdf, find_model
+
+
+def resolve_hand_config(config: ControllerConfig) -> str:
+    """The [hand] config as a name (controllers/hands/) or a path relative to the controller file."""
+    c = config.hand.config
+    if c.endswith(".toml") and not os.path.isabs(c):
+        return os.path.join(os.path.dirname(config.path), c)
+    return c
 
 
 def sim_robot(config: ControllerConfig, control_dt: float, connect: bool = True):
@@ -14,10 +26,24 @@ def sim_robot(config: ControllerConfig, control_dt: float, connect: bool = True)
     from .robot.mujoco_scene import build_scene
 
     path = find_model(config.model.source, config.model.base_dir)
+    joints, home = list(config.model.joints), np.asarray(config.model.home, float)
+    kp, kv, arm = config.sim.kp, config.sim.kv, config.sim.armature
+    if config.hand is not None:  # the hand on the flange: one composed URDF, arm joints then hand joints
+        from .hand import Retargeter
+
+        h = config.hand
+        hand = Retargeter.from_config(resolve_hand_config(config))
+        hand_urdf = find_model(hand.config.model.source, hand.config.model.base_dir)
+        path = compose_urdf(path, hand_urdf, h.parent, h.xyz, h.rpy, name=config.name)
+        m = len(hand.joint_names)
+        joints += list(hand.joint_names)
+        home = np.concatenate([home, hand.home])
+        kp = np.concatenate([kp, np.full(m, h.kp)])
+        kv = np.concatenate([kv, np.full(m, h.kv)])
+        arm = np.concatenate([arm, np.full(m, h.armature)])
     substeps = max(1, math.ceil(control_dt / 0.002 - 1e-9))  # physics step <= 2 ms, dividing the period
-    model = build_scene(path, config.model.joints, config.model.home, kp=config.sim.kp, kv=config.sim.kv,
-                        armature=config.sim.armature, timestep=control_dt / substeps)
-    robot = MujocoRobot(model, config.model.joints, control_dt)
+    model = build_scene(path, joints, home, kp=kp, kv=kv, armature=arm, timestep=control_dt / substeps)
+    robot = MujocoRobot(model, joints, control_dt)
     if connect:
         robot.connect()
     return robot

@@ -182,3 +182,28 @@ def test_replay_is_bit_identical():
     a = [k.to_json() for k in replay(items, pipeline("xarm7"))]
     b = [k.to_json() for k in replay(items, pipeline("xarm7"))]
     assert a == b and len(a) > 5000
+
+
+def test_dexterous_mode_drives_fingers_within_their_limits_from_real_landmarks():
+    """xarm7_allegro: the arm follows the phone, the retargeter the bundled real hand stream."""
+    from teledex_rt.link import read_trace
+    from teledex_rt.link.synth import bundled_trace
+
+    pipe = pipeline("xarm7_allegro")
+    items = list(read_trace(bundled_trace(), events=True))
+    h = pipe.hand
+    prev = None
+    moved = 0.0
+    for tick in replay(items, pipe, tail=0.2):
+        hq = tick.hand_q
+        assert hq is not None and len(hq) == 16 and np.isfinite(hq).all()
+        assert (hq >= h.lower - 1e-12).all() and (hq <= h.upper + 1e-12).all()
+        if prev is not None:
+            step = np.abs(hq - prev)
+            assert (step <= h.velocity * pipe.dt + 1e-12).all()  # smooth at control rate
+            if tick.status != Status.TRACKING:
+                assert not step.any()  # fingers hold while the arm is not tracking
+            moved += step.sum()
+        prev = hq
+        assert "hand_q" in tick.to_json()
+    assert moved > 5.0  # the fingers did follow the real hand
