@@ -619,6 +619,8 @@ def run(quick: bool = False) -> dict:
     results = [bench_robot(name, items, repeats, solvers, sweep=not quick, do_profile=False)
                for name in ("xarm7", "panda")]
     machine = machine_info()
+    machine["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    machine["wall_s"] = 0.0
     md = markdown(results, machine, types.SimpleNamespace(quick=quick, repeats=repeats, solvers=",".join(solvers)))
     headline, ratios = {}, {}
     for r in results:

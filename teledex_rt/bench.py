@@ -34,8 +34,10 @@ def _load(name: str):
     path = BENCH_DIR / f"bench_{name}.py"
     if not path.is_file():
         return None
-    spec = importlib.util.spec_from_file_location(f"teledex_bench_{name}", path)
+    modname = f"teledex_bench_{name}"
+    spec = importlib.util.spec_from_file_location(modname, path)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[modname] = mod  # dataclasses look their module up there
     sys.path.insert(0, str(BENCH_DIR))
     try:
         spec.loader.exec_module(mod)
@@ -149,14 +151,14 @@ def run(quick: bool, out_dir: str, suites: tuple[str, ...] = SUITES, check_path:
     results: dict = {}
     t0 = time.monotonic()
     for name in suites:
-        mod = _load(name)
-        if mod is None:
-            results[name] = {"suite": name, "skipped": f"benchmarks/bench_{name}.py not found"}
-            continue
         stream.write(f"running {name}...\n")
         stream.flush()
         ts = time.monotonic()
         try:
+            mod = _load(name)
+            if mod is None:
+                results[name] = {"suite": name, "skipped": f"benchmarks/bench_{name}.py not found"}
+                continue
             res = mod.run(quick)
         except Exception as exc:  # noqa: BLE001 - one suite failing must not hide the others
             log.exception("suite %s failed", name)

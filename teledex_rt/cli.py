@@ -4,6 +4,7 @@
     teledex-rt sim --robot xarm7                                     phone -> pipeline -> MuJoCo
     teledex-rt replay TRACE --robot xarm7 --out TICKS.jsonl          the pipeline on trace time
     teledex-rt demo [--robot R] [--link] [--out DIR]                 bundled stream -> pipeline -> MuJoCo, headless
+    teledex-rt retarget LANDMARKS.npy --hand allegro_right --out Q.npy   hand landmarks -> robot hand joints
     teledex-rt bench [--quick] [--out DIR] [--check BASELINE.json]  latency and jitter benchmarks
     teledex-rt trace FILE.jsonl                                      what a trace holds
 """
@@ -293,6 +294,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--suite", action="append", help="only these suites (repeatable): link e2e loop arm hand")
     b.add_argument("--check", metavar="BASELINE.json", help="fail when a ratio regressed past the baseline's margin")
     b.set_defaults(func=cmd_bench)
+
+    from .hand.cli import add_retarget_parser
+
+    add_retarget_parser(sub)
 
     t = sub.add_parser("trace", help="summarise a trace file")
     t.add_argument("trace")
