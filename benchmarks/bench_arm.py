@@ -616,8 +616,8 @@ def run(quick: bool = False) -> dict:
     repeats = 1 if quick else 3
     solvers = ("daqp",) if quick else ("daqp", "proxqp")
     items = list(read_trace(bundled_trace(), events=True))
-    results = [bench_robot(name, items, repeats, solvers, sweep=not quick, do_profile=False)
-               for name in ("xarm7", "panda")]
+    robots = ("xarm7", "panda") if quick else ("xarm7", "panda", "so100")
+    results = [bench_robot(name, items, repeats, solvers, sweep=not quick, do_profile=False) for name in robots]
     machine = machine_info()
     machine["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     machine["wall_s"] = 0.0
@@ -632,7 +632,7 @@ def run(quick: bool = False) -> dict:
             ratios[f"arm_{r['robot']}_ik_step_median_ours_over_{lib}_{row['solver']}"] = 1.0 / row["median_ratio"]
             if row["solver"] == "daqp":
                 headline[f"arm_{r['robot']}_ik_step_{lib}_over_ours"] = row["median_ratio"]
-    return {"suite": "arm", "config": {"trace": "bundled demo trace", "robots": "xarm7, panda", "filter": "default",
+    return {"suite": "arm", "config": {"trace": "bundled demo trace", "robots": ", ".join(robots), "filter": "default",
                                       "rate_hz": 500, "repeats": repeats,
                                       "anchors": "pink, mink (" + ", ".join(solvers) + ")"},
             "results": results, "table": md, "headline": headline, "ratios": ratios}

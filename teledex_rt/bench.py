@@ -118,6 +118,22 @@ def _plots(out: Path, results: dict) -> list[str]:
     return files
 
 
+def replay_digest(robot: str = "xarm7") -> str:
+    """sha256 (first 16 hex) of the TICKS lines of the bundled trace replayed on trace time."""
+    import hashlib
+
+    from .config import ControllerConfig
+    from .link.synth import bundled_trace
+    from .link.trace import read_trace
+    from .loop import replay
+    from .pipeline import Pipeline
+
+    h = hashlib.sha256()
+    for tick in replay(list(read_trace(bundled_trace(), events=True)), Pipeline(ControllerConfig.load(robot))):
+        h.update(json.dumps(tick.to_json(), separators=(",", ":")).encode())
+    return h.hexdigest()[:16]
+
+
 def check(results: dict, baseline_path: str) -> list[str]:
     """Regressions of ratios against a baseline file: ``{"margin": 0.5, "ratios": {name: value}}``.
 
@@ -165,13 +181,17 @@ def run(quick: bool, out_dir: str, suites: tuple[str, ...] = SUITES, check_path:
             res = {"suite": name, "error": f"{type(exc).__name__}: {exc}"}
         res["wall_s"] = time.monotonic() - ts
         results[name] = res
-    doc = {"machine": machine(), "quick": quick, "wall_s": time.monotonic() - t0, "suites": results}
+    digest = replay_digest()
+    doc = {"machine": machine(), "quick": quick, "wall_s": time.monotonic() - t0, "replay_digest": digest,
+           "suites": results}
     with open(out / "results.json", "w") as f:
         json.dump(doc, f, indent=1, default=float)
     files = _plots(out, results)
     lines = [f"# teledex-rt bench{' (quick)' if quick else ''}", "",
              "Machine: " + ", ".join(f"{k} {v}" for k, v in doc["machine"].items()), "",
-             f"Wall time: {doc['wall_s']:.0f} s", ""]
+             f"Wall time: {doc['wall_s']:.0f} s", "",
+             f"Deterministic inputs: the bundled trace replayed through the xarm7 pipeline gives the command "
+             f"stream sha256 {digest} (the same on every run and machine with the same package versions).", ""]
     head = {}
     for name, res in results.items():
         lines.append(f"## {name}")

@@ -94,3 +94,19 @@ def test_replay_writes_byte_identical_ticks(tmp_path):
     lines = [json.loads(x) for x in outs[0].decode().splitlines()]
     assert set(lines[0]) >= {"t", "q", "dq", "ee_pos", "ee_quat", "target_pos", "status"}
     assert {x["status"] for x in lines} == {"idle", "tracking", "hold"}
+
+
+def test_retarget_and_hand_demo_from_the_command_line(tmp_path):
+    import numpy as np
+
+    from conftest import SHARED_DATA
+
+    out = tmp_path / "q.npy"
+    r = _cli("retarget", os.path.join(SHARED_DATA, "human_hand_world_landmarks.npy"), "--hand", "allegro_right",
+             "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    q = np.load(out)
+    assert q.shape == (621, 16) and np.isfinite(q).all()
+    r = _cli("demo", "--hand", "--no-render", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "hand (allegro_right, 16 joints)" in r.stdout and "limit violations 0" in r.stdout
