@@ -271,9 +271,9 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
     digest = hashlib.sha256()
     rows = []
     hand_times: list[float] = []
-    if pipe.hand is not None:  # time the retargeter on the detections it solves
-        from .hand.retarget import RetargetStatus
+    from .hand.retarget import RetargetStatus
 
+    if pipe.hand is not None:  # time the retargeter on the detections it solves
         step = pipe.hand.step
 
         def timed_step(*a, **k):
@@ -314,11 +314,8 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
     s.tick_us = (float(np.median(tt)), float(np.percentile(tt, 99)))
     s.digest = digest.hexdigest()[:16]
     if pipe.hand is not None:
-        from .hand.retarget import RetargetStatus
-
         hq = np.array([r[7] for r in rows])
         h = pipe.hand
-        last = h.last
         s.hand = {
             "name": h.config.name, "joints": h.n,
             "detections": int(h.counts[RetargetStatus.OK]),
@@ -328,7 +325,6 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
             "retarget_us": (float(np.median(hand_times) * 1e6), float(np.percentile(hand_times, 99) * 1e6))
             if hand_times else (0.0, 0.0),
         }
-        del last
     s.files.append(_plot_arm(os.path.join(out_dir, "demo_arm.png"), rows, robot))
     if frame is not None:
         from PIL import Image

@@ -30,7 +30,7 @@ import pinocchio as pin
 
 from .config import ControllerConfig, LimitSpec, ModelSpec, WorkspaceSpec
 from .errors import ConfigError, TeledexError
-from .models import ModelError, find_model
+from .models import ModelError, find_frame, find_model
 
 log = logging.getLogger(__name__)
 
@@ -58,18 +58,6 @@ class EEKinematics:
     position: np.ndarray
     rotation: np.ndarray
     jacobian: np.ndarray
-
-
-def _find_frame(model: pin.Model, name: str, field: str) -> int:
-    ids = [i for i, f in enumerate(model.frames) if f.name == name]
-    if not ids:
-        names = sorted({f.name for f in model.frames if f.type in (pin.FrameType.BODY, pin.FrameType.OP_FRAME)})
-        raise ConfigError(field, name, f"a frame of the model: {', '.join(names)}")
-    for kind in (pin.FrameType.OP_FRAME, pin.FrameType.BODY, pin.FrameType.FIXED_JOINT):
-        for i in ids:
-            if model.frames[i].type == kind:
-                return i
-    return ids[0]
 
 
 class KinematicModel:
@@ -116,11 +104,11 @@ class KinematicModel:
                 raise ConfigError(f"model.locked.{jn}", val, f"a joint of {path}: {', '.join(names)}")
             q0[model.joints[model.getJointId(jn)].idx_q] = val
         self._q_full = q0
-        ee_parent = _find_frame(model, spec.ee_frame, "model.ee_frame")
+        ee_parent = find_frame(model, spec.ee_frame, "model.ee_frame")
         f = model.frames[ee_parent]
         placement = f.placement * pin.SE3(np.eye(3), np.asarray(spec.ee_offset, float))
         self.ee_frame = model.addFrame(pin.Frame("teledex_ee", f.parentJoint, ee_parent, placement, pin.FrameType.OP_FRAME))
-        self.base_frame = _find_frame(model, spec.base_frame, "model.base_frame") if spec.base_frame else 0
+        self.base_frame = find_frame(model, spec.base_frame, "model.base_frame") if spec.base_frame else 0
         self.model = model
         self.data = model.createData()
         # limits of the controlled joints

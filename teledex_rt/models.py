@@ -137,3 +137,22 @@ def compose_urdf(arm_path: str, hand_path: str, parent_link: str, xyz=(0.0, 0.0,
             f.write(text)
         os.replace(tmp, path)  # atomic: parallel runs never read a half-written file
     return path
+
+
+def find_frame(model, name: str, field: str) -> int:
+    """Index of the Pinocchio frame called ``name`` (an OP_FRAME, then a BODY, first).
+
+    Raises:
+        ConfigError: naming ``field`` and listing the model's link and frame names.
+    """
+    import pinocchio as pin
+
+    ids = [i for i, f in enumerate(model.frames) if f.name == name]
+    if not ids:
+        names = sorted({f.name for f in model.frames if f.type in (pin.FrameType.BODY, pin.FrameType.OP_FRAME)})
+        raise ConfigError(field, name, f"a link or frame of the model: {', '.join(names)}")
+    for kind in (pin.FrameType.OP_FRAME, pin.FrameType.BODY, pin.FrameType.FIXED_JOINT):
+        for i in ids:
+            if model.frames[i].type == kind:
+                return i
+    return ids[0]

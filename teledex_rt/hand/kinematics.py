@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..errors import ConfigError
-from ..models import ModelError, find_model
+from ..models import ModelError, find_frame, find_model
 from .config import HandConfig
 
 log = logging.getLogger(__name__)
@@ -42,20 +42,6 @@ def urdf_mimic_tags(path: str) -> dict[str, tuple[str, float, float]]:
     return out
 
 
-def _frame_names(model: pin.Model) -> list[str]:
-    return sorted({f.name for f in model.frames if f.type in (pin.FrameType.BODY, pin.FrameType.OP_FRAME)})
-
-
-def find_frame(model: pin.Model, name: str, field: str) -> int:
-    """Index of the frame called ``name`` (an OP_FRAME or BODY first), or ConfigError listing the frames."""
-    ids = [i for i, f in enumerate(model.frames) if f.name == name]
-    if not ids:
-        raise ConfigError(field, name, f"a link or frame of the model: {', '.join(_frame_names(model))}")
-    for kind in (pin.FrameType.OP_FRAME, pin.FrameType.BODY, pin.FrameType.FIXED_JOINT):
-        for i in ids:
-            if model.frames[i].type == kind:
-                return i
-    return ids[0]
 
 
 class HandModel:
@@ -320,6 +306,15 @@ class HandModel:
         The solver's hot path (no zero rows for the fixed points). The position array is a
         buffer reused by the next call.
         """
+        P, Jm = self._moving_pass(q)
+        Jm = Jm[:, :, self._idx_v] if self._plain else Jm @ self._E
+        if self._R_base_T is not None:
+            return self._to_base(P, Jm)
+        return P, Jm
+
+    def _moving_pass(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One Pinocchio pass: every point's position into the buffer, and the moving points'
+        Jacobians (km, 3, nv) over all model velocities, world-aligned."""
         m, d = self.model, self.data
         pin.computeJointJacobians(m, d, self.full_q(q))
         P = self._P
@@ -330,29 +325,15 @@ class HandModel:
         for row, f in self._moving_pairs:
             P[row] = ufp(m, d, f).translation
             Jm.append(gfj(m, d, f, lwa)[:3])
-        Jm = np.array(Jm).reshape(len(Jm), 3, m.nv)
-        Jm = Jm[:, :, self._idx_v] if self._plain else Jm @ self._E
-        if self._R_base_T is not None:
-            return self._to_base(P, Jm)
-        return P, Jm
+        return P, np.array(Jm).reshape(len(Jm), 3, m.nv)
 
     def points_jacobians(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions (k, 3) [m] and their Jacobians (k, 3, n) [m/rad] w.r.t. the commanded joints, base frame.
 
         Both arrays are buffers reused by the next call: copy them to keep them.
         """
-        m, d = self.model, self.data
-        pin.computeJointJacobians(m, d, self.full_q(q))
-        P = self._P
-        ufp = pin.updateFramePlacement
-        gfj = pin.getFrameJacobian
-        lwa = pin.LOCAL_WORLD_ALIGNED
-        Jm = []
-        for row, f in self._moving_pairs:
-            P[row] = ufp(m, d, f).translation
-            Jm.append(gfj(m, d, f, lwa)[:3])
+        P, Jm = self._moving_pass(q)
         J = self._J
-        if Jm:
-            Jm = np.array(Jm)  # (km, 3, nv)
+        if len(Jm):
             J[self._moving_rows] = Jm[:, :, self._idx_v] if self._plain else Jm @ self._E
         return self._to_base(P, J)
