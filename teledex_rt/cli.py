@@ -5,6 +5,9 @@
     teledex-rt replay TRACE --robot xarm7 --out TICKS.jsonl          the pipeline on trace time
     teledex-rt demo [--robot R] [--link] [--out DIR]                 bundled stream -> pipeline -> MuJoCo, headless
     teledex-rt retarget LANDMARKS.npy --hand allegro_right --out Q.npy   hand landmarks -> robot hand joints
+    teledex-rt record --robot xarm7 --out demos.hdf5 [--task T]     record demonstrations (live, or --from-trace)
+    teledex-rt replay-episode demos.hdf5 --episode N                re-run a recorded episode, compare
+    teledex-rt export demos.hdf5 --to lerobot --out DIR             a LeRobot dataset
     teledex-rt bench [--quick] [--out DIR] [--check BASELINE.json]  latency and jitter benchmarks
     teledex-rt trace FILE.jsonl                                      what a trace holds
 """
@@ -298,6 +301,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .hand.cli import add_retarget_parser
 
     add_retarget_parser(sub)
+    from .record.cli import add_record_parsers
+
+    add_record_parsers(sub)
 
     t = sub.add_parser("trace", help="summarise a trace file")
     t.add_argument("trace")

@@ -198,6 +198,7 @@ class LinkServer:
         self._server = None
         self._stop_event: asyncio.Event | None = None
         self._capture: TraceWriter | None = None
+        self._taps: list = []  # objects with frame(t, text, message) and event(t, kind, peer, code=None)
         self.port: int | None = None
         self._networks = self.config.allowed_networks()
 
@@ -206,6 +207,12 @@ class LinkServer:
         """Register callbacks (before or after start)."""
         self._listeners.append(listener)
         return listener
+
+    def add_tap(self, tap) -> None:
+        """Also hand every raw frame and connection event of the controlling phone, as the capture
+        file sees them (same arrival times), to ``tap.frame(t, text, message)`` and
+        ``tap.event(t, kind, peer, code=None)``. Link thread; keep them quick. Before start()."""
+        self._taps.append(tap)
 
     @property
     def running(self) -> bool:
@@ -452,6 +459,9 @@ class LinkServer:
                 log.warning("phone stream stale: no frame for %.0f ms", age * 1e3)
                 self._emit("on_stale", age)
 
+    def _tapped(self) -> list:
+        return self._taps if self._capture is None else [self._capture, *self._taps]
+
     def _emit(self, name: str, *args: object) -> None:
         for listener in list(self._listeners):
             try:
@@ -503,8 +513,8 @@ class LinkServer:
             return
         log.info("phone %s connected (connection %d)", peer, conn)
         t = self.now()
-        if self._capture is not None:
-            self._capture.event(t, "connect", peer)
+        for tap in self._tapped():
+            tap.event(t, "connect", peer)
         self._emit("on_connect", peer, conn)
         code: int | None = None
         try:
@@ -523,8 +533,8 @@ class LinkServer:
                 self._peer = ""
                 was_stale, self._stale = self._stale, True
             t = self.now()
-            if self._capture is not None:
-                self._capture.event(t, "disconnect", peer, code)
+            for tap in self._tapped():
+                tap.event(t, "disconnect", peer, code)
             log.info("phone %s disconnected (code %s)", peer, code)
             self._emit("on_disconnect", peer, conn, code)
             if not was_stale:
@@ -545,8 +555,8 @@ class LinkServer:
     def _on_frame(self, message: str | bytes, conn: int, peer: str) -> None:
         t = self.now()
         out = self._parser.parse(message, t, conn, peer)
-        if self._capture is not None:
-            self._capture.frame(t, message, out.message)
+        for tap in self._tapped():
+            tap.frame(t, message, out.message)
         s = out.sample
         if s is None:
             with self._lock:

@@ -1,0 +1,90 @@
+"""Camera images of the MuJoCo scene: the fixed ``scene`` camera and a ``wrist`` camera riding on the EE.
+
+The wrist camera is a free MuJoCo camera placed each frame ``wrist_distance`` behind the EE point
+along the tool (z) axis of the EE body and ``wrist_side`` to its side (EE y axis), looking at the
+point ``wrist_look_ahead`` ahead of the EE along the tool axis (no roll: MuJoCo's free camera keeps z up).
+Rendering never changes the simulation (it only recomputes kinematics with ``mj_forward``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..robot.base import RobotError
+from ..robot.mujoco_scene import SCENE_CAMERA
+from .settings import CameraSettings
+
+
+class CameraRig:
+    """Offscreen renders of a connected :class:`teledex_rt.robot.MujocoRobot`.
+
+    Args:
+        robot: The connected MuJoCo robot (its model and data are read, never written, except kinematics).
+        settings: The ``[cameras]`` table.
+        ee_body: Name of the EE body for the wrist camera (falls back to the body of the last commanded joint).
+    """
+
+    def __init__(self, robot, settings: CameraSettings, ee_body: str = ""):
+        import mujoco
+
+        self.robot, self.settings = robot, settings
+        m = robot.model
+        bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, ee_body) if ee_body else -1
+        if bid < 0:
+            jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, robot.joint_names[-1])
+            bid = int(m.jnt_bodyid[jid])
+        self.ee_body = bid
+        if "scene" in settings.names and mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, SCENE_CAMERA) < 0:
+            raise ConfigError("cameras.names", list(settings.names), "cameras of the model (it has no 'scene')")
+        offw, offh = int(m.vis.global_.offwidth), int(m.vis.global_.offheight)
+        if settings.width > offw or settings.height > offh:
+            raise ConfigError("cameras.width/height", [settings.width, settings.height],
+                              f"at most the model's offscreen buffer {offw} x {offh}")
+        try:
+            self.renderer = mujoco.Renderer(m, height=settings.height, width=settings.width)
+        except Exception as e:  # noqa: BLE001 - GL backends raise various types
+            raise RobotError(f"cannot create a MuJoCo renderer ({type(e).__name__}: {e}); without a display set "
+                             "MUJOCO_GL=egl (Debian: apt-get install libegl1)") from None
+        self._wrist = mujoco.MjvCamera()
+        self._wrist.type = mujoco.mjtCamera.mjCAMERA_FREE
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.settings.names
+
+    def _place_wrist(self) -> None:
+        d = self.robot.data
+        p = d.xpos[self.ee_body]
+        R = d.xmat[self.ee_body].reshape(3, 3)
+        s = self.settings
+        eye = p - s.wrist_distance * R[:, 2] + s.wrist_side * R[:, 1]  # behind the flange, to its side
+        look = p + s.wrist_look_ahead * R[:, 2]
+        v = look - eye
+        dist = float(np.linalg.norm(v))
+        f = v / dist
+        c = self._wrist
+        c.lookat[:] = look
+        c.distance = dist
+        c.azimuth = math.degrees(math.atan2(f[1], f[0]))
+        c.elevation = math.degrees(math.asin(float(np.clip(f[2], -1.0, 1.0))))
+
+    def render_all(self) -> dict[str, np.ndarray]:
+        """One (H, W, 3) uint8 image per configured camera, of the current state."""
+        import mujoco
+
+        mujoco.mj_forward(self.robot.model, self.robot.data)
+        out = {}
+        for name in self.settings.names:
+            if name == "wrist":
+                self._place_wrist()
+                self.renderer.update_scene(self.robot.data, camera=self._wrist)
+            else:
+                self.renderer.update_scene(self.robot.data, camera=SCENE_CAMERA)
+            out[name] = self.renderer.render().copy()
+        return out
+
+    def close(self) -> None:
+        self.renderer.close()

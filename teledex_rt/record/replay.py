@@ -1,0 +1,147 @@
+"""``replay-episode``: re-run a recorded session's phone stream through a fresh pipeline into MuJoCo.
+
+The pipeline's state when an episode starts depends on everything the phone sent
+since the recording began, so the replay feeds the session's whole stream
+(``sessions/<id>``), each frame before the very tick it reached live, ticks at the
+recorded tick times, and compares the episode's ticks with what was recorded. In
+simulation the result is bit-identical: every difference is exactly 0.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..link.trace import LinkEvent
+from .episodes import RecordingError, _open_read, recover, sha256_file
+from .session import parse_lines
+
+log = logging.getLogger(__name__)
+
+COMPARED = ("actions", "states", "obs/joint_pos", "obs/joint_vel", "obs/ee_pos", "obs/ee_quat", "obs/target_pos",
+            "obs/hand_q")
+
+
+@dataclass(frozen=True)
+class ReplayReport:
+    """How far the replay is from the recording.
+
+    Attributes:
+        episode: The demo number. samples: ticks compared.
+        max_abs: Largest absolute difference per dataset [rad, m, ...] (NaN where both are NaN counts as equal).
+        status_mismatches: Ticks whose supervisor status differs.
+        config_changed: The controller or filter file differs from the recorded sha256 (the replay then
+            cannot be expected to match).
+    """
+
+    episode: int
+    samples: int
+    max_abs: dict
+    status_mismatches: int
+    config_changed: bool
+
+    @property
+    def exact(self) -> bool:
+        return self.status_mismatches == 0 and all(v == 0.0 for v in self.max_abs.values())
+
+    def text(self) -> str:
+        diffs = ", ".join(f"{k} {v:.3g}" for k, v in self.max_abs.items())
+        verdict = "exact match" if self.exact else "DIFFERS"
+        warn = " (controller or filter file changed since recording)" if self.config_changed else ""
+        return (f"demo_{self.episode}: {self.samples} ticks replayed: {verdict}{warn}; max |difference|: {diffs}; "
+                f"status mismatches {self.status_mismatches}")
+
+
+def _maxdiff(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape:
+        return float("inf")
+    both = np.isnan(a) & np.isnan(b)
+    d = np.where(both, 0.0, np.abs(a - b))
+    return float(np.nan_to_num(d, nan=np.inf).max()) if d.size else 0.0
+
+
+def replay_episode(path: str | os.PathLike, episode: int) -> ReplayReport:
+    """Replay ``data/demo_<episode>`` of ``path`` (or ``incomplete/demo_<episode>``) and compare.
+
+    Raises:
+        RecordingError: no such episode, or its session log is missing.
+    """
+    from ..config import ControllerConfig
+    from ..filter import FilterConfig
+    from ..pipeline import Pipeline
+    from ..sim import sim_robot
+
+    path = os.fspath(path)
+    if os.path.isdir(os.path.abspath(path) + ".parts"):
+        recover(path)  # a crashed recording: consolidate first (refused while a recorder runs)
+    with _open_read(path) as f:
+        name = f"data/demo_{episode}" if f"data/demo_{episode}" in f else f"incomplete/demo_{episode}"
+        if name not in f:
+            have = sorted(f["data"].keys()) if "data" in f else []
+            raise RecordingError(f"{path}: no episode demo_{episode}; it has: {', '.join(have) or 'none'}")
+        g = f[name]
+        sid = g.attrs["session"]
+        if isinstance(sid, bytes):
+            sid = sid.decode()
+        if f"sessions/{sid}" not in f:
+            raise RecordingError(f"{path}: the session log sessions/{sid} of demo_{episode} is missing; "
+                                 "replay needs the whole stream of its recording session")
+        env = json.loads(g.attrs["env_args"])["env_kwargs"]
+        k0 = int(g.attrs["tick_start"])
+        n = int(g.attrs["num_samples"])
+        rec = {k: g[k][()] for k in COMPARED if k in g}
+        status = g["obs/status"][()]
+        s = f[f"sessions/{sid}"]
+        tick_t = s["tick_t"][()]
+        pt = s["phone/t"][()]
+        ptick = s["phone/tick"][()]
+        msgs = s["phone/msg"].asstr()[()]
+    changed = (sha256_file(env["controller_file"]) != env["controller_sha256"]
+               or sha256_file(env["filter_file"]) != env["filter_sha256"])
+    if changed:
+        log.warning("the controller or filter file changed since demo_%d was recorded", episode)
+    if k0 + n > len(tick_t):
+        raise RecordingError(f"{path}: the session log of demo_{episode} ends at tick {len(tick_t)}, "
+                             f"before the episode's end (tick {k0 + n})")
+    pipe = Pipeline(ControllerConfig.load(env["controller_file"]), FilterConfig.load(env["filter_file"]),
+                    rate=env["rate"])
+    robot = sim_robot(pipe.config, pipe.dt)
+    items = parse_lines(list(zip(pt.tolist(), msgs)))
+    out = {k: [] for k in rec}
+    out_status = []
+    codes = {"idle": 0, "tracking": 1, "hold": 2}
+    j = 0
+    try:
+        for k in range(k0 + n):
+            while j < len(items) and ptick[j] <= k:
+                it = items[j]
+                if isinstance(it, LinkEvent):
+                    pipe.on_event(it)
+                elif it is not None:
+                    pipe.on_sample(it)
+                j += 1
+            tick = pipe.tick(float(tick_t[k]))
+            robot.send_command(*tick.robot_command())
+            if k < k0:
+                continue
+            st = robot.read_state()
+            d = robot.data
+            q_cmd, _ = tick.robot_command()
+            row = {"actions": q_cmd, "states": np.concatenate([d.qpos, d.qvel]),
+                   "obs/joint_pos": st.q[:pipe.model.n], "obs/joint_vel": st.dq[:pipe.model.n],
+                   "obs/ee_pos": tick.ee_pos, "obs/ee_quat": tick.ee_quat,
+                   "obs/target_pos": np.full(3, np.nan) if tick.target_pos is None else tick.target_pos,
+                   "obs/hand_q": tick.hand_q}
+            for key in out:
+                out[key].append(np.array(row[key], dtype=float))
+            out_status.append(codes[tick.status.value])
+    finally:
+        robot.disconnect()
+    max_abs = {k: _maxdiff(np.array(v), rec[k]) for k, v in out.items()}
+    mism = int((np.array(out_status) != status).sum())
+    return ReplayReport(episode, n, max_abs, mism, changed)

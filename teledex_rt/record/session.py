@@ -1,0 +1,411 @@
+"""The recorder: a pipeline + robot tick loop that writes episodes, live or from a trace.
+
+Every tick the recorder gets the tick's output and the phone frames and
+connection events fed to the pipeline just before it, as trace lines (the
+``teledex-rt serve --capture`` format). It logs all of them for the session
+(so ``replay-episode`` can re-run the pipeline bit for bit), turns the phone's
+inputs and the keyboard into episode actions, writes the open episode, and
+sends the haptic pulses.
+
+Live, :class:`RecordingLinkServer` taps the link exactly where ``--capture``
+does (the same lines, the same arrival times) and :class:`RecordingFeed` hands
+each sample to the control loop together with its lines, so the log says which
+frames reached the pipeline before which tick.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import os
+import threading
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Iterator, Sequence
+
+import numpy as np
+
+from .. import __version__ as _version
+from ..link.server import LinkConfig, LinkServer
+from ..link.trace import RAW_KEEP, LinkEvent, TraceWriter
+from ..link.wire import DropCounter, DropReason, FrameParser, Sample, WireLimits, decode_json
+from ..loop import LinkFeed
+from ..pipeline import Pipeline, Status, Tick
+from .episodes import DemoFile, EpisodeLayout, RecordingError, TickRecord, sha256_file
+from .haptics import Haptics
+from .operator import KeyboardInput, OperatorActions
+from .settings import RecordSettings
+
+log = logging.getLogger(__name__)
+
+Line = tuple  # (t [s], trace line JSON text)
+
+
+# ------------------------------------------------------------------------------------------- trace lines
+def frame_line(t: float, text: str | bytes, message: object) -> dict:
+    """The trace line of one received frame (exactly what :class:`TraceWriter` writes)."""
+    if isinstance(text, (bytes, bytearray, memoryview)):
+        return {"t": t, "binary": len(text)}
+    if message is not None:
+        try:
+            json.dumps(message, allow_nan=False)
+            return {"t": t, "msg": message}
+        except ValueError:
+            pass
+    return {"t": t, "raw": text[:RAW_KEEP], "truncated": len(text) > RAW_KEEP}
+
+
+def event_line(t: float, kind: str, peer: str, code: int | None = None) -> dict:
+    obj: dict = {"t": t, "event": kind, "peer": peer}
+    if code is not None:
+        obj["code"] = code
+    return obj
+
+
+def _text(obj: dict) -> str:
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False)
+
+
+def parse_lines(lines: Sequence[Line], limits: WireLimits | None = None) -> list:
+    """For each trace line, the pipeline item it gives (a Sample, a LinkEvent) or None (dropped frame).
+
+    The same parser and the same connection numbering as :func:`teledex_rt.read_trace`, so the items are
+    the very samples the live link produced.
+    """
+    parser = FrameParser(limits or WireLimits())
+    drops = DropCounter(log_interval=float("inf"))
+    conn, peer = 0, ""
+    out: list = []
+    for t, text in lines:
+        obj = decode_json(text)
+        t = float(obj["t"])
+        item = None
+        if "event" in obj:
+            kind = obj["event"]
+            if kind == "connect":
+                conn += 1
+                peer = str(obj.get("peer", ""))
+            if kind in ("connect", "disconnect"):
+                item = LinkEvent(t, kind, str(obj.get("peer", peer)), conn, obj.get("code"))
+        elif "msg" in obj:
+            item = parser.parse_message(obj["msg"], t, conn, peer).sample
+        elif "raw" in obj and not obj.get("truncated"):
+            item = parser.parse(str(obj["raw"]), t, conn, peer).sample
+        if item is None and "event" not in obj:
+            drops.count(DropReason.NOT_JSON if "raw" in obj else DropReason.BINARY)
+        out.append(item)
+    return out
+
+
+def read_trace_lines(path: str | os.PathLike) -> list[Line]:
+    """Every line of a trace file as (t, JSON text) (a cut-off last line is ignored)."""
+    out = []
+    with open(path, encoding="utf-8") as f:
+        raw = f.readlines()
+    for i, line in enumerate(raw, 1):
+        if not line.strip():
+            continue
+        try:
+            obj = decode_json(line)
+            t = float(obj["t"])
+        except (ValueError, KeyError, TypeError):
+            if i == len(raw) and not line.endswith("\n"):
+                break
+            from ..errors import TraceError
+
+            raise TraceError(f"{path}:{i}: not a trace event") from None
+        out.append((t, _text(obj)))
+    return out
+
+
+# ------------------------------------------------------------------------------------------- live tap
+class RecordingFeed(LinkFeed):
+    """A :class:`LinkFeed` that also keeps, with each sample or event, its trace lines.
+
+    It is both the link's capture (``frame``/``event``/``close``, called on the link thread where the
+    capture is) and a listener. Dropped frames' lines ride with the next accepted item.
+    """
+
+    def __init__(self, capture: str | os.PathLike | None = None):
+        super().__init__(maxlen=1 << 20)
+        self._pending: list[Line] = []
+        self._writer = TraceWriter(capture) if capture else None
+        self.lines: list[Line] = []  #: lines of the items of the last drain (control thread)
+        self.items: list = []  #: the samples and events of the last drain
+
+    # capture interface (link thread)
+    def frame(self, t: float, text, message) -> None:
+        obj = frame_line(t, text, message)
+        self._pending.append((t, _text(obj)))
+        if self._writer is not None:
+            self._writer.frame(t, text, message)
+
+    def event(self, t: float, kind: str, peer: str, code: int | None = None) -> None:
+        self._pending.append((t, _text(event_line(t, kind, peer, code))))
+        if self._writer is not None:
+            self._writer.event(t, kind, peer, code)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+
+    # listener (link thread)
+    def _pair(self, item) -> None:
+        lines, self._pending = self._pending, []
+        self._put((lines, item))
+
+    def on_sample(self, sample: Sample) -> None:
+        self._pair(sample)
+
+    def on_connect(self, peer: str, conn: int) -> None:
+        t = self._pending[-1][0] if self._pending else 0.0
+        self._pair(LinkEvent(t, "connect", peer, conn))
+
+    def on_disconnect(self, peer: str, conn: int, code: int | None) -> None:
+        t = self._pending[-1][0] if self._pending else 0.0
+        self._pair(LinkEvent(t, "disconnect", peer, conn, code))
+
+    # control thread
+    def drain(self) -> list:
+        pairs = super().drain()
+        self.lines = [ln for lines, _ in pairs for ln in lines]
+        self.items = [item for _, item in pairs]
+        return list(self.items)
+
+
+class RecordingLinkServer(LinkServer):
+    """A :class:`LinkServer` that taps every frame and event into a :class:`RecordingFeed` (also a listener).
+
+    Pass ``capture`` to the feed, not to ``LinkConfig`` (which must have ``capture=None``).
+    """
+
+    def __init__(self, config: LinkConfig, feed: RecordingFeed):
+        if config.capture is not None:
+            raise RecordingError("RecordingLinkServer: give the capture path to RecordingFeed(capture=...)")
+        super().__init__(config)
+        self.add_tap(feed)  # every frame and event, with the arrival time the capture file would record
+        self.add_listener(feed)
+        self.feed = feed
+
+    def stop(self, timeout: float = 3.0) -> None:
+        super().stop(timeout)
+        self.feed.close()
+
+
+# ------------------------------------------------------------------------------------------- recorder
+def filter_file(name_or_path: str) -> str:
+    """The .toml path of a filter preset name or path (as :meth:`FilterConfig.load` resolves it)."""
+    from ..filter import FILTERS_DIR
+
+    s = str(name_or_path)
+    return os.path.abspath(s) if s.endswith(".toml") else str(FILTERS_DIR / f"{s}.toml")
+
+
+def env_args(pipeline: Pipeline, filter_name: str = "default") -> dict:
+    """What ``data.attrs["env_args"]`` holds: robot, controller and filter files with sha256, rate, version."""
+    cfg = pipeline.config
+    fpath = filter_file(filter_name)
+    return {
+        "env_name": f"teledex-rt/{cfg.name}", "type": "teledex-rt",
+        "env_kwargs": {
+            "robot": cfg.name, "controller_file": cfg.path, "controller_sha256": sha256_file(cfg.path),
+            "filter": str(filter_name), "filter_file": fpath, "filter_sha256": sha256_file(fpath),
+            "rate": pipeline.rate, "joints": list(cfg.model.joints),
+            "hand_joints": list(pipeline.hand.joint_names) if pipeline.hand is not None else [],
+            "teledex_rt_version": _version,
+        },
+    }
+
+
+@dataclass
+class RecorderSummary:
+    """What a recording did."""
+
+    ticks: int = 0
+    kept: list = field(default_factory=list)  #: (demo number, samples)
+    discarded: int = 0
+    buzzes: dict = field(default_factory=dict)
+    error: str = ""
+
+    def text(self) -> str:
+        kept = ", ".join(f"demo_{i} ({n} samples)" for i, n in self.kept) or "none"
+        s = f"{self.ticks} ticks; episodes kept: {kept}; discarded: {self.discarded}; haptics: {self.buzzes or 'none'}"
+        return s + (f"; ERROR: {self.error}" if self.error else "")
+
+
+class Recorder:
+    """Records episodes from the ticks of a pipeline driving a robot.
+
+    Args:
+        pipeline: The pipeline (fresh).
+        robot: Its connected robot (a :class:`MujocoRobot` gives ``states`` and cameras).
+        demo: The open :class:`DemoFile` (None: nothing written, actions and haptics only).
+        settings: The recording settings.
+        task: Task text stored in each episode's ``task`` attribute.
+        vibrate: ``vibrate(duration, intensity, sharpness)`` (the link's), or None.
+        cameras: A :class:`CameraRig` or None.
+        keyboard: A :class:`KeyboardInput` or None.
+        script: Scheduled actions ``[(t [s], action)]`` (offline recording, tests).
+        notify: Called with one line per episode event (default: the log).
+    """
+
+    def __init__(self, pipeline: Pipeline, robot, demo: DemoFile | None, settings: RecordSettings, task: str = "",
+                 vibrate: Callable | None = None, cameras=None, keyboard: KeyboardInput | None = None,
+                 script: Sequence[tuple[float, str]] = (), notify: Callable[[str], None] | None = None):
+        self.notify = notify or log.info
+        self.pipeline, self.robot, self.demo, self.settings, self.task = pipeline, robot, demo, settings, task
+        self.cameras = cameras
+        self.keyboard = keyboard
+        self.script = collections.deque(sorted(script))
+        self.actions = OperatorActions(settings.buttons)
+        self.haptics = Haptics(settings.haptics, pipeline.config.workspace, pipeline.model.lower,
+                               pipeline.model.upper, vibrate)
+        self.summary = RecorderSummary()
+        self.quit = threading.Event()
+        self._next_image = -np.inf
+        self._failed = False
+        self._mj = hasattr(robot, "data") and hasattr(robot, "model")
+
+    @property
+    def recording(self) -> bool:
+        return self.demo is not None and self.demo.episode is not None
+
+    def _state(self) -> np.ndarray | None:
+        if not self._mj:
+            return None
+        d = self.robot.data
+        return np.concatenate([d.qpos, d.qvel])
+
+    def _act(self, t: float, action: str) -> None:
+        if self.demo is None or self._failed:
+            return
+        if action == "quit":
+            self.quit.set()
+            return
+        if action == "start_stop":
+            action = "stop" if self.recording else "start"
+        if action == "start" and not self.recording:
+            self.demo.begin({"task": self.task, "model_file": self.pipeline.config.path,
+                             "robot": self.pipeline.config.name, "tick_start": self.demo.session.n_ticks - 1,
+                             "t_start": t})
+            self._next_image = -np.inf
+            self.haptics.episode(t, "start")
+            self.notify(f"episode demo_{self.demo.episode.index} started at t={t:.3f} s")
+        elif action == "stop" and self.recording:
+            n = self.demo.episode.num_samples
+            i = self.demo.keep()
+            self.summary.kept.append((i, n))
+            self.haptics.episode(t, "stop")
+            self.notify(f"episode demo_{i} kept: {n} samples")
+        elif action == "discard" and self.recording:
+            self.demo.discard()
+            self.summary.discarded += 1
+            self.haptics.episode(t, "discard")
+            self.notify("episode discarded")
+
+    def on_tick(self, tick: Tick, lines: Sequence[Line], items: Iterable = ()) -> None:
+        """Record one tick; ``lines`` were fed to the pipeline before it, ``items`` are their samples/events."""
+        self.summary.ticks += 1
+        try:
+            self._on_tick(tick, lines, items)
+        except RecordingError as exc:  # the robot keeps running safely; no more recording
+            if not self._failed:
+                log.error("%s", exc)
+                self.summary.error = str(exc)
+                self._failed = True
+                self.quit.set()
+
+    def _on_tick(self, tick: Tick, lines: Sequence[Line], items: Iterable) -> None:
+        demo = self.demo
+        if demo is not None and not self._failed:
+            demo.session.add_tick(tick.t, lines)
+        acts: list[str] = []
+        for it in items:
+            if isinstance(it, Sample):
+                acts += self.actions.on_sample(it)
+        while self.script and self.script[0][0] <= tick.t:
+            acts.append(self.script.popleft()[1])
+        if self.keyboard is not None:
+            acts += self.keyboard.drain()
+        if self.recording:
+            for tl, text in lines:
+                demo.episode.add_phone(tl, text)
+        for a in acts:  # a started episode begins with this tick (and holds the frame that started it)
+            was = self.recording
+            self._act(tick.t, a)
+            if self.recording and not was:
+                for tl, text in lines:
+                    demo.episode.add_phone(tl, text)
+        self.haptics.on_tick(tick)
+        if not self.recording:
+            if demo is not None and not self._failed and demo.session.n_ticks % 500 == 0:
+                demo.session.flush()
+            return
+        ep = demo.episode
+        st = self.robot.read_state()
+        q_cmd, _ = tick.robot_command()
+        n = self.pipeline.model.n
+        ep.add_tick(TickRecord(t=tick.t, joint_pos=np.asarray(st.q[:n]), joint_vel=np.asarray(st.dq[:n]),
+                               ee_pos=tick.ee_pos, ee_quat=tick.ee_quat, target_pos=tick.target_pos,
+                               status=tick.status.value, action=np.array(q_cmd), state=self._state(),
+                               hand_q=tick.hand_q))
+        if self.cameras is not None and tick.t >= self._next_image:
+            self._next_image = tick.t + 1.0 / self.settings.cameras.rate if np.isfinite(self._next_image) \
+                else tick.t + 1.0 / self.settings.cameras.rate
+            for name, img in self.cameras.render_all().items():
+                ep.add_image(name, tick.t, img)
+        if ep.due(tick.t):
+            demo.session.flush()
+            ep.flush(tick.t)
+
+    def finish(self) -> RecorderSummary:
+        """Close the file (an open episode is kept as incomplete) and return the summary."""
+        self.summary.buzzes = dict(collections.Counter(b.kind for b in self.haptics.sent))
+        if self.demo is not None:
+            self.demo.close()
+        if self.cameras is not None:
+            self.cameras.close()
+        return self.summary
+
+
+def layout_for(pipeline: Pipeline, robot, settings: RecordSettings) -> EpisodeLayout:
+    m = len(pipeline.hand.joint_names) if pipeline.hand is not None else 0
+    nq = nv = 0
+    if hasattr(robot, "model"):
+        nq, nv = int(robot.model.nq), int(robot.model.nv)
+    cams = tuple((c, settings.cameras.height, settings.cameras.width) for c in settings.cameras.names)
+    return EpisodeLayout(n=pipeline.model.n, m=m, nq=nq, nv=nv, cameras=cams)
+
+
+def run_offline(lines: Sequence[Line], pipeline: Pipeline, robot, recorder: Recorder, tail: float = 1.0,
+                on_tick: Callable[[Tick], None] | None = None) -> Iterator[Tick]:
+    """Tick ``pipeline`` on trace time over trace ``lines`` (the schedule of :func:`teledex_rt.loop.replay`),
+    commanding ``robot`` and recording every tick."""
+    items = parse_lines(lines)
+    fed = [i for i, it in enumerate(items) if it is not None]
+    if not fed:
+        return
+    dt = pipeline.dt
+    t0, t_end = items[fed[0]].t, items[fed[-1]].t + tail
+    i, k = 0, 0
+    while not recorder.quit.is_set():
+        t = t0 + k * dt
+        if t > t_end:
+            break
+        start = i
+        while i < len(lines) and lines[i][0] <= t:
+            it = items[i]
+            if isinstance(it, LinkEvent):
+                pipeline.on_event(it)
+            elif it is not None:
+                pipeline.on_sample(it)
+            i += 1
+        tick = pipeline.tick(t)
+        robot.send_command(*tick.robot_command())
+        if tick.target_pos is not None and hasattr(robot, "set_target"):
+            robot.set_target(tick.target_pos, tick.ee_quat)  # the marker only: no effect on the physics
+        recorder.on_tick(tick, lines[start:i], [x for x in items[start:i] if x is not None])
+        if on_tick is not None:
+            on_tick(tick)
+        yield tick
+        k += 1
