@@ -239,6 +239,25 @@ class SimSpec:
     armature: np.ndarray  #: rotor inertia added per joint [kg m^2]
 
 
+OPERATOR_INPUTS = ("button", "toggle", "button_secondary")
+
+
+@dataclass(frozen=True)
+class OperatorSpec:
+    """[operator]: phone inputs bound to pipeline actions ("" = unbound).
+
+    A "toggle" binding follows the app's latched switch (on = active); a button binding flips
+    the mode on each press. Every change re-anchors, so nothing jumps.
+    """
+
+    slow: str  #: slow mode: position scaling x slow_scale
+    slow_scale: float  #: [-] in [0.05, 1]
+    lock_translation: str  #: hold the EE position (rotation still follows)
+    lock_rotation: str  #: hold the EE orientation (position still follows)
+    reanchor: str  #: each press re-anchors the mapping at the current phone and EE poses
+    hand: str  #: close / open the hand (or gripper) instead of retargeting
+
+
 @dataclass(frozen=True)
 class HandMountSpec:
     """[hand]: a dexterous hand on the arm's flange, driven by the retargeter."""
@@ -268,6 +287,7 @@ class ControllerConfig:
     sim: SimSpec
     rate: float  #: control rate [Hz]
     hand: HandMountSpec | None = None
+    operator: OperatorSpec = OperatorSpec("", 0.3, "", "", "", "")
 
     @staticmethod
     def load(name_or_path: str | os.PathLike) -> "ControllerConfig":
@@ -394,6 +414,20 @@ class ControllerConfig:
             )
             hs.finish()
             t.finish()
+        t = top.sub("operator")
+        binds = {}
+        for key in ("slow", "lock_translation", "lock_rotation", "reanchor", "hand"):
+            v = t.string(key, "", ("", *OPERATOR_INPUTS))
+            if v and v == supervisor.enable:
+                raise ConfigError(f"operator.{key}", v, f'an input other than "{v}" (it engages the robot: [supervisor] enable)')
+            if v and v in binds.values():
+                other = next(k for k, b in binds.items() if b == v)
+                raise ConfigError(f"operator.{key}", v, f"an input not already bound to operator.{other}")
+            binds[key] = v
+        operator = OperatorSpec(slow=binds["slow"], slow_scale=t.number("slow_scale", 0.3, 0.05, 1.0),
+                                lock_translation=binds["lock_translation"], lock_rotation=binds["lock_rotation"],
+                                reanchor=binds["reanchor"], hand=binds["hand"])
+        t.finish()
         top.finish()
         return ControllerConfig(name, str(path), model, limits, workspace, trajectory, ik, mapping, supervisor,
-                                sim, rate, hand)
+                                sim, rate, hand, operator)

@@ -44,6 +44,10 @@ class Mapping:
         self.spec = spec
         self.anchor: Anchor | None = None
         self._lock_idx = [_AXES[a] for a in spec.lock_position]
+        # operator modes at run time (re-anchor after changing them, so nothing jumps)
+        self.speed = 1.0  #: extra position scaling (slow mode: 0.3)
+        self.hold_translation = False  #: keep the anchor position
+        self.hold_rotation = False  #: keep the anchor orientation
         self._T_PH = None
         if spec.hand_offset is not None:
             self._T_PH = (spec.hand_rotation, np.asarray(spec.hand_offset, float))
@@ -87,8 +91,10 @@ class Mapping:
             dp_base = A @ (p - a.phone_position)
             rv = pin.log3(R @ a.phone_rotation.T)
             dR_base = pin.exp3(s.rotation_scale * (A @ rv))
-        pos = a.ee_position + s.scale * dp_base
+        pos = a.ee_position + (s.scale * self.speed) * dp_base
         for i in self._lock_idx:
             pos[i] = a.ee_position[i]
-        rot = a.ee_rotation if s.lock_rotation else dR_base @ a.ee_rotation
+        if self.hold_translation:
+            pos = a.ee_position.copy()
+        rot = a.ee_rotation if (s.lock_rotation or self.hold_rotation) else dR_base @ a.ee_rotation
         return pos, rot

@@ -167,6 +167,10 @@ class Pipeline:
         self.filter.reset()
         self.ik.reset()
         self.counters = Counters()
+        self._op_prev: dict[str, bool] = {}
+        self._op_conn: int | None = None
+        self.modes = {"slow": False, "lock_translation": False, "lock_rotation": False, "hand": False}
+        self._apply_modes()
         self.hand_q: np.ndarray | None = None
         if self.hand is not None:
             self.hand.reset()
@@ -220,6 +224,47 @@ class Pipeline:
 
     def on_sample(self, s: Sample) -> None:
         """One accepted phone sample, in arrival order."""
+        self._on_sample(s)
+        self._operator(s)
+
+    def _apply_modes(self) -> None:
+        m = self.modes
+        self.mapping.speed = self.config.operator.slow_scale if m["slow"] else 1.0
+        self.mapping.hold_translation = m["lock_translation"]
+        self.mapping.hold_rotation = m["lock_rotation"]
+
+    def _operator(self, s: Sample) -> None:
+        """[operator] bindings: modes and re-anchoring from the phone's inputs (edges per connection)."""
+        op = self.config.operator
+        bound = [(k, getattr(op, k)) for k in ("slow", "lock_translation", "lock_rotation", "reanchor", "hand")
+                 if getattr(op, k)]
+        if not bound:
+            return
+        fresh = s.conn != self._op_conn
+        self._op_conn = s.conn
+        changed = False
+        for key, inp in bound:
+            v = bool(getattr(s, inp))
+            was = self._op_prev.get(inp, v) if not fresh else v  # a new connection: its state is the baseline
+            self._op_prev[inp] = v
+            if key == "reanchor":
+                if v and not was:
+                    changed = True
+                continue
+            if inp == "toggle":  # the app's latched switch: on = the mode is on
+                new = v
+            else:
+                new = (not self.modes[key]) if (v and not was) else self.modes[key]
+            if new != self.modes[key]:
+                self.modes[key] = new
+                changed = True
+                log.info("operator: %s %s", key, "on" if new else "off")
+        if changed:
+            self._apply_modes()
+            if self.status == Status.TRACKING:  # re-anchor: the new mode starts from here, no jump
+                self._engage(s.t)
+
+    def _on_sample(self, s: Sample) -> None:
         self.counters.samples += 1
         if s.conn != self._conn:  # a new connection: fresh filter, and re-engagement needs an edge
             self._conn = s.conn
@@ -303,6 +348,8 @@ class Pipeline:
             self.counters.ik_fallbacks += 1
         self.q, self.dq = res.q, res.dq
         ee_p, ee_R = self.model.fk(self.q)
+        if self.hand is not None and self.modes["hand"]:
+            self._hand_target = self.hand.home + 0.75 * (self.hand.upper - self.hand.home)  # closed
         if self.hand is not None and self.status == Status.TRACKING:
             # the fingers follow only while tracking; the 20-30 Hz retargeter output is
             # spread over the control ticks within the hand's velocity limits

@@ -6,6 +6,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from teledex_rt import ConfigError
 from teledex_rt.config import ControllerConfig
 from teledex_rt.link import LinkEvent, Sample
 from teledex_rt.loop import replay
@@ -207,3 +208,54 @@ def test_dexterous_mode_drives_fingers_within_their_limits_from_real_landmarks()
         prev = hq
         assert "hand_q" in tick.to_json()
     assert moved > 5.0  # the fingers did follow the real hand
+
+
+def _pipe_with_operator(tmp_path, **binds):
+    import re
+
+    text = open(ControllerConfig.load("xarm7").path).read()
+    text = re.sub(r"\n\[operator\]\n.*?(?=\n\[)", "\n", text, flags=re.S)  # the file's own, unbound
+    text += "\n[operator]\n" + "".join(f'{k} = "{v}"\n' for k, v in binds.items())
+    p = tmp_path / "op.toml"
+    p.write_text(text)
+    return Pipeline(ControllerConfig.load(str(p)))
+
+
+def _stream_with(inputs_at, duration=1.6, reach=(0.0, 0.1, 0.0)):
+    """Deadman pressed at 0.1 s, a 1 s reach starting at 0.3 s; inputs_at: {input: (t_on, t_off)}."""
+    items = [LinkEvent(0.0, "connect", "p", 1)]
+    t, seq = 0.01, 0
+    while t < duration:
+        s = np.clip((t - 0.3) / 1.0, 0, 1)
+        p = np.array(reach) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+        kw = {k: bool(a <= t < b) for k, (a, b) in inputs_at.items()}
+        seq += 1
+        smp = _sample(t, seq, 1, p, np.eye(3), button=t >= 0.1)
+        items.append(Sample(**{**smp.__dict__, **kw}))
+        t += 1 / 60
+    return items
+
+
+def test_operator_slow_mode_scales_the_motion_and_locks_hold(tmp_path):
+    base = list(replay(_stream_with({}), pipeline("xarm7"), tail=0.1))
+    full = base[-1].ee_pos[2] - base[0].ee_pos[2]
+    assert full == pytest.approx(0.1, abs=0.01)  # phone 10 cm up -> robot 10 cm up
+    pipe = _pipe_with_operator(tmp_path, slow="toggle", lock_translation="button_secondary")
+    slow = list(replay(_stream_with({"toggle": (0.2, 9)}), pipe, tail=0.1))
+    assert pipe.modes["slow"]
+    assert slow[-1].ee_pos[2] - slow[0].ee_pos[2] == pytest.approx(0.3 * full, abs=0.005)
+    pipe.reset()
+    locked = list(replay(_stream_with({"button_secondary": (0.25, 0.3)}), pipe, tail=0.1))
+    assert pipe.modes["lock_translation"]
+    assert np.linalg.norm(locked[-1].ee_pos - locked[0].ee_pos) < 1e-3  # the phone moved, the EE did not
+    steps = [np.linalg.norm(b.ee_pos - a.ee_pos) for a, b in zip(slow, slow[1:])]
+    assert max(steps) < 0.8 / 500 + 1e-4  # mode changes re-anchor: no jump
+
+
+def test_operator_bindings_are_validated(tmp_path):
+    for binds, field in [({"slow": "button"}, "operator.slow"),  # the deadman input
+                         ({"slow": "toggle", "hand": "toggle"}, "operator.hand"),
+                         ({"reanchor": "volume_up"}, "operator.reanchor")]:
+        with pytest.raises(ConfigError) as e:
+            _pipe_with_operator(tmp_path, **binds)
+        assert field in str(e.value)

@@ -45,7 +45,10 @@ def _build(args: argparse.Namespace):
     from .settings import RecordSettings
 
     pipe = Pipeline(ControllerConfig.load(args.robot), FilterConfig.load(args.filter), rate=args.rate)
-    settings = RecordSettings.load(args.record_config, pipe.config.supervisor.enable)
+    op = pipe.config.operator
+    reserved = {getattr(op, k): k for k in ("slow", "lock_translation", "lock_rotation", "reanchor", "hand")
+                if getattr(op, k)}
+    settings = RecordSettings.load(args.record_config, pipe.config.supervisor.enable, reserved)
     robot = sim_robot(pipe.config, pipe.dt)
     cameras = None
     if settings.cameras.names:

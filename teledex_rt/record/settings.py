@@ -89,13 +89,15 @@ class RecordSettings:
     haptics: HapticSettings
 
     @staticmethod
-    def load(path: str | os.PathLike | None = None, supervisor_enable: str = "button") -> "RecordSettings":
+    def load(path: str | os.PathLike | None = None, supervisor_enable: str = "button",
+             reserved: dict[str, str] | None = None) -> "RecordSettings":
         """Load ``path`` (None: the defaults) on top of the defaults.
 
         Args:
             path: A .toml file; keys it omits take the defaults' values.
             supervisor_enable: The controller's ``[supervisor] enable`` ("button" | "toggle" | "always"):
                 that input engages the robot and may not be bound to an episode action.
+            reserved: Inputs the controller's [operator] table binds (input -> action): not bindable either.
 
         Raises:
             ConfigError: naming the key, the value and the allowed range.
@@ -136,6 +138,9 @@ class RecordSettings:
                 raise ConfigError(f"buttons.{action}", text,
                                   f'an input other than "{inp}": the controller engages the robot with it '
                                   "([supervisor] enable)")
+            if reserved and inp in reserved:
+                raise ConfigError(f"buttons.{action}", text,
+                                  f'an input other than "{inp}": the controller binds it to operator.{reserved[inp]}')
             b = Binding(inp, mod == "long")
             for other, ob in bindings.items():
                 if ob == b:
