@@ -259,3 +259,11 @@ def test_operator_bindings_are_validated(tmp_path):
         with pytest.raises(ConfigError) as e:
             _pipe_with_operator(tmp_path, **binds)
         assert field in str(e.value)
+
+
+def test_operator_reanchor_press_reanchors_without_a_jump(tmp_path):
+    pipe = _pipe_with_operator(tmp_path, reanchor="button_secondary")
+    ticks = list(replay(_stream_with({"button_secondary": (0.8, 0.85)}), pipe, tail=0.1))
+    assert pipe.counters.engagements == 2  # the deadman press, then the re-anchor
+    steps = [np.linalg.norm(b.ee_pos - a.ee_pos) for a, b in zip(ticks, ticks[1:])]
+    assert max(steps) < 0.8 / 500 + 1e-4
