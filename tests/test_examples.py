@@ -6,7 +6,6 @@ import sys
 import time
 
 import numpy as np
-import pytest
 
 from conftest import free_port
 from teledex_rt.link.phone import ScriptedPhone, app_frame

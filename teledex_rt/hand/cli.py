@@ -119,19 +119,10 @@ def cmd_retarget(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Standalone entry point (until the lead wires the subcommand): ``python -m teledex_rt.hand.cli ...``."""
-    from ..errors import TeledexError
+    """``python -m`` entry: the ``teledex-rt`` command (which includes these subcommands)."""
+    from ..cli import main as teledex_main
 
-    p = argparse.ArgumentParser(prog="teledex-rt")
-    sub = p.add_subparsers(dest="command", required=True)
-    add_retarget_parser(sub)
-    args = p.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING)
-    try:
-        return args.func(args)
-    except TeledexError as exc:
-        print(f"teledex-rt: error: {exc}", file=sys.stderr)
-        return 2
+    return teledex_main(argv)
 
 
 if __name__ == "__main__":

@@ -11,11 +11,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import signal
 import sys
 
-from ..errors import ConfigError, TeledexError
+from ..errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -192,18 +191,10 @@ def add_record_parsers(sub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ..cli import _setup_logging
+    """``python -m`` entry: the ``teledex-rt`` command (which includes these subcommands)."""
+    from ..cli import main as teledex_main
 
-    p = argparse.ArgumentParser(prog="teledex-rt")
-    p.add_argument("-v", "--verbose", action="count", default=0)
-    add_record_parsers(p.add_subparsers(dest="command", required=True))
-    args = p.parse_args(argv)
-    _setup_logging(args.verbose)
-    try:
-        return args.func(args)
-    except TeledexError as exc:
-        print(f"teledex-rt: error: {exc}", file=sys.stderr)
-        return 2
+    return teledex_main(argv)
 
 
 if __name__ == "__main__":

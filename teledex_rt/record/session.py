@@ -30,7 +30,7 @@ from ..link.server import LinkConfig, LinkServer
 from ..link.trace import RAW_KEEP, LinkEvent, TraceWriter
 from ..link.wire import DropCounter, DropReason, FrameParser, Sample, WireLimits, decode_json
 from ..loop import LinkFeed
-from ..pipeline import Pipeline, Status, Tick
+from ..pipeline import Pipeline, Tick
 from .episodes import DemoFile, EpisodeLayout, RecordingError, TickRecord, sha256_file
 from .haptics import Haptics
 from .operator import KeyboardInput, OperatorActions
