@@ -113,7 +113,8 @@ def cmd_trace(args: argparse.Namespace) -> int:
 
 
 def _headless_gl() -> None:
-    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    """Offscreen rendering through EGL when there is no display (and the user chose no backend)."""
+    if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
         os.environ["MUJOCO_GL"] = "egl"
 
 
