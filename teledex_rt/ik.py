@@ -30,7 +30,7 @@ import pinocchio as pin
 
 from .config import ControllerConfig, LimitSpec, ModelSpec, WorkspaceSpec
 from .errors import ConfigError, TeledexError
-from .models import ModelError, find_frame, find_model
+from .models import find_frame, find_model, load_pinocchio
 
 log = logging.getLogger(__name__)
 
@@ -76,13 +76,7 @@ class KinematicModel:
 
     def __init__(self, spec: ModelSpec, limits: LimitSpec):
         path = find_model(spec.source, spec.base_dir)
-        try:
-            if path.endswith((".xml", ".mjcf")):
-                model = pin.buildModelFromMJCF(path)
-            else:
-                model = pin.buildModelFromUrdf(path)
-        except Exception as exc:  # noqa: BLE001 - pinocchio raises plain RuntimeError/ValueError
-            raise ModelError(f"Pinocchio cannot load {path}: {exc}") from exc
+        model = load_pinocchio(path)
         self.path = path
         names = [model.names[i] for i in range(1, model.njoints)]
         idx_q, idx_v = [], []

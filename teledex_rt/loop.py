@@ -55,11 +55,7 @@ def replay(items: Iterable[Sample | LinkEvent], pipeline: Pipeline, robot=None, 
         if t > t_end:
             break
         while i < len(items) and items[i].t <= t:
-            it = items[i]
-            if isinstance(it, LinkEvent):
-                pipeline.on_event(it)
-            else:
-                pipeline.on_sample(it)
+            pipeline.feed(items[i])
             i += 1
         tick = pipeline.tick(t)
         if robot is not None:
@@ -153,10 +149,7 @@ class ControlLoop:
                     self.stats.misses += 1
             last = now
             for it in self.feed.drain():
-                if isinstance(it, LinkEvent):
-                    self.pipeline.on_event(it)
-                else:
-                    self.pipeline.on_sample(it)
+                self.pipeline.feed(it)
             tick = self.pipeline.tick(now)
             self.robot.send_command(*tick.robot_command())
             if on_tick is not None:

@@ -156,3 +156,19 @@ def find_frame(model, name: str, field: str) -> int:
             if model.frames[i].type == kind:
                 return i
     return ids[0]
+
+
+def load_pinocchio(path: str):
+    """A Pinocchio model of a URDF, or of an MJCF (``.xml``/``.mjcf``; its angle units honoured).
+
+    Raises:
+        ModelError: Pinocchio cannot read the file (its message included).
+    """
+    import pinocchio as pin
+
+    try:
+        if path.endswith((".xml", ".mjcf")):
+            return pin.buildModelFromMJCF(path)
+        return pin.buildModelFromUrdf(path)
+    except Exception as exc:  # noqa: BLE001 - pinocchio raises plain RuntimeError/ValueError
+        raise ModelError(f"Pinocchio cannot load {path}: {exc}") from exc

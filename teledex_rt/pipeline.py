@@ -222,6 +222,14 @@ class Pipeline:
         elif event.kind == "connect":
             self._connected = True
 
+    def feed(self, item: Sample | LinkEvent | None) -> None:
+        """One item of the link's stream, in arrival order: a sample or a connect/disconnect
+        (None, a frame the link dropped, is ignored)."""
+        if isinstance(item, LinkEvent):
+            self.on_event(item)
+        elif item is not None:
+            self.on_sample(item)
+
     def on_sample(self, s: Sample) -> None:
         """One accepted phone sample, in arrival order."""
         self._on_sample(s)

@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..errors import ConfigError
-from ..models import ModelError, find_frame, find_model
+from ..models import ModelError, find_frame, find_model, load_pinocchio
 from .config import HandConfig
 
 log = logging.getLogger(__name__)
@@ -60,10 +60,7 @@ class HandModel:
     def __init__(self, config: HandConfig):
         spec = config.model
         path = find_model(spec.source, spec.base_dir)
-        try:
-            model = pin.buildModelFromUrdf(path)
-        except Exception as exc:  # noqa: BLE001 - pinocchio raises plain RuntimeError/ValueError
-            raise ModelError(f"Pinocchio cannot load {path}: {exc}") from exc
+        model = load_pinocchio(path)
         self.path = path
         names = [model.names[i] for i in range(1, model.njoints)]
         one_dof = [jn for jn in names if model.joints[model.getJointId(jn)].nq == 1 and model.joints[model.getJointId(jn)].nv == 1]

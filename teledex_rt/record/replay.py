@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..link.trace import LinkEvent
 from .episodes import RecordingError, _open_read, recover, sha256_file
 from .session import parse_lines
 
@@ -119,11 +118,7 @@ def replay_episode(path: str | os.PathLike, episode: int) -> ReplayReport:
     try:
         for k in range(k0 + n):
             while j < len(items) and ptick[j] <= k:
-                it = items[j]
-                if isinstance(it, LinkEvent):
-                    pipe.on_event(it)
-                elif it is not None:
-                    pipe.on_sample(it)
+                pipe.feed(items[j])
                 j += 1
             tick = pipe.tick(float(tick_t[k]))
             robot.send_command(*tick.robot_command())

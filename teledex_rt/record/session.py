@@ -394,11 +394,7 @@ def run_offline(lines: Sequence[Line], pipeline: Pipeline, robot, recorder: Reco
             break
         start = i
         while i < len(lines) and lines[i][0] <= t:
-            it = items[i]
-            if isinstance(it, LinkEvent):
-                pipeline.on_event(it)
-            elif it is not None:
-                pipeline.on_sample(it)
+            pipeline.feed(items[i])
             i += 1
         tick = pipeline.tick(t)
         robot.send_command(*tick.robot_command())
