@@ -22,6 +22,7 @@ from __future__ import annotations
 import abc
 import enum
 import logging
+import math
 import time
 from dataclasses import dataclass
 
@@ -42,6 +43,13 @@ class SolverError(TeledexError):
 def _readonly(a: np.ndarray) -> np.ndarray:
     a.flags.writeable = False
     return a
+
+
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """A slice for contiguous increasing indices, else the index array itself."""
+    if len(idx) and (np.diff(idx) == 1).all():
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
 
 
 # ----------------------------------------------------------------------------- kinematics
@@ -90,6 +98,9 @@ class KinematicModel:
             idx_v.append(j.idx_v)
         self.idx_q = np.array(idx_q)
         self.idx_v = np.array(idx_v)
+        # a slice where the joints are contiguous (the usual case): a view, no fancy-index copy
+        self._sel_q = _as_slice(self.idx_q)
+        self._sel_v = _as_slice(self.idx_v)
         self.n = len(idx_q)
         self.joint_names = tuple(spec.joints)
         q0 = pin.neutral(model)
@@ -135,39 +146,42 @@ class KinematicModel:
             raise ConfigError("model.home", home.tolist(),
                               f"inside the limits (joint {self.joint_names[j]}: [{self.lower[j]:.3f}, {self.upper[j]:.3f}] rad, margin included)")
         self.home = _readonly(np.array(home, dtype=float))
-        self._last: tuple[np.ndarray, EEKinematics] | None = None
+        self._last_key: bytes | None = None
+        self._last: EEKinematics | None = None
         self._T_base_inv = None
         if self.base_frame:
             pin.framesForwardKinematics(model, self.data, self._full(self.home))
             T = self.data.oMf[self.base_frame].inverse()
             if not T.isIdentity(1e-12):  # skip the change of frame when the base is the model root
                 self._T_base_inv = T
+                R6 = np.zeros((6, 6))
+                R6[:3, :3] = R6[3:, 3:] = T.rotation
+                self._R_base_inv6 = R6
 
     def _full(self, q: np.ndarray) -> np.ndarray:
         qf = self._q_full  # reused buffer: Pinocchio copies what it needs
-        qf[self.idx_q] = q
+        qf[self._sel_q] = q
         return qf
 
     def kinematics(self, q: np.ndarray) -> EEKinematics:
         """EE pose and Jacobian at q (one Pinocchio pass; the last result is reused for the same q)."""
-        last = self._last
-        if last is not None and np.array_equal(last[0], q):
-            return last[1]
+        key = q.tobytes()  # exact: the same bits give the same kinematics
+        if key == self._last_key:
+            return self._last
         k = self._kinematics(q)
-        self._last = (q.copy(), k)
+        self._last_key, self._last = key, k
         return k
 
     def _kinematics(self, q: np.ndarray) -> EEKinematics:
         qf = self._full(q)
         Jf = pin.computeFrameJacobian(self.model, self.data, qf, self.ee_frame, pin.LOCAL_WORLD_ALIGNED)
         M = self.data.oMf[self.ee_frame]
-        J = Jf[:, self.idx_v]
-        if self._T_base_inv is None:
-            return EEKinematics(M.translation.copy(), M.rotation.copy(), J)
-        Rb = self._T_base_inv.rotation
-        Mb = self._T_base_inv * M
-        J = np.vstack([Rb @ J[:3], Rb @ J[3:]])
-        return EEKinematics(Mb.translation.copy(), Mb.rotation.copy(), J)
+        J = Jf[:, self._sel_v]
+        if self._T_base_inv is not None:
+            M = self._T_base_inv * M
+            J = self._R_base_inv6 @ J
+        T = M.homogeneous  # a copy (M.translation/rotation alias Pinocchio's data)
+        return EEKinematics(T[:3, 3], T[:3, :3], J)
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """EE (position [m], rotation) at q, base frame."""
@@ -191,8 +205,16 @@ class Configuration:
     ee: EEKinematics
 
 
+@dataclass(frozen=True)
+class Objective:
+    """A task's share of the QP cost: 1/2 dq^T H dq + c^T dq (up to a constant)."""
+
+    H: np.ndarray
+    c: np.ndarray
+
+
 class Task(abc.ABC):
-    """A least-squares objective || W (J dq - e) ||^2."""
+    """A least-squares objective (J dq - e)^T W (J dq - e), W = diag(weight)."""
 
     weight: np.ndarray
 
@@ -203,6 +225,12 @@ class Task(abc.ABC):
     @abc.abstractmethod
     def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
         """(k, n)."""
+
+    def compute_qp_objective(self, configuration: Configuration) -> Objective:
+        """H = J^T W J, c = -J^T W e (the cost's factor 2 dropped for every task alike)."""
+        J = self.compute_jacobian(configuration)
+        WJ = self.weight[:, None] * J
+        return Objective(J.T @ WJ, -(self.compute_error(configuration) @ WJ))
 
 
 class FrameTask(Task):
@@ -229,9 +257,11 @@ class FrameTask(Task):
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         ee = configuration.ee
         e = np.empty(6)
-        e[:3] = self.target_position - ee.position
+        np.subtract(self.target_position, ee.position, out=e[:3])
         e[3:] = pin.log3(self.target_rotation @ ee.rotation.T)
-        return self.feedforward + self.gain * e
+        e *= self.gain
+        e += self.feedforward
+        return e
 
     def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
         return configuration.ee.jacobian
@@ -244,13 +274,21 @@ class PostureTask(Task):
         self.home = home
         self.weight = np.full(len(home), weight)
         self.gain = gain
-        self._eye = np.eye(len(home))
+        self._eye = _readonly(np.eye(len(home)))
+        self._H = _readonly(np.diag(self.weight))
+        self._wg = _readonly(self.weight * gain)
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         return self.gain * (self.home - configuration.q)
 
     def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
         return self._eye
+
+    def compute_qp_objective(self, configuration: Configuration) -> Objective:
+        # J = I: H = W (constant), c = -W e = W gain (q - home)
+        c = configuration.q - self.home
+        c *= self._wg
+        return Objective(self._H, c)
 
 
 @dataclass(frozen=True)
@@ -275,9 +313,10 @@ class JointVelocityLimit(Limit):
 
     def __init__(self, velocity: np.ndarray):
         self.velocity = velocity
+        self._lower = _readonly(-velocity)
 
     def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
-        return Inequalities(None, -self.velocity, self.velocity)
+        return Inequalities(None, self._lower, self.velocity)
 
 
 class JointAccelerationLimit(Limit):
@@ -285,9 +324,12 @@ class JointAccelerationLimit(Limit):
 
     def __init__(self, acceleration: np.ndarray):
         self.acceleration = acceleration
+        self._dt, self._step = None, None
 
     def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
-        d = self.acceleration * dt
+        if dt != self._dt:
+            self._dt, self._step = dt, self.acceleration * dt
+        d = self._step
         return Inequalities(None, configuration.dq - d, configuration.dq + d)
 
 
@@ -302,13 +344,18 @@ class JointPositionLimit(Limit):
     def __init__(self, lower: np.ndarray, upper: np.ndarray, acceleration: np.ndarray):
         self.lower, self.upper, self.acceleration = lower, upper, acceleration
         self._acc2 = np.concatenate([acceleration, acceleration])
+        n = len(lower)
+        # distances to the limits, up then down, in one affine map: d = S q + c
+        self._S = np.vstack([-np.eye(n), np.eye(n)])
+        self._c = np.concatenate([upper, -lower])
 
     def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
-        q = configuration.q
-        n = len(q)
-        d = np.concatenate([self.upper - q, q - self.lower])  # distances up, down (one pass for both)
+        n = len(self.lower)
+        d = self._S @ configuration.q
+        d += self._c
         np.maximum(d, 0.0, out=d)
-        r = np.minimum(d * (1.0 / dt), np.sqrt(self._acc2 * d))
+        r = np.sqrt(self._acc2 * d)
+        np.minimum(r, d * (1.0 / dt), out=r)
         return Inequalities(None, -r[n:], r[:n])
 
 
@@ -328,21 +375,27 @@ class WorkspaceLimit(Limit):
         self.offsets = hs[:, 3] / norms[:, 0] if len(hs) else np.zeros(0)
         self.brake = spec.brake_acceleration
         self.rows = 3 + len(hs)
+        k = len(hs)
+        # distances to every wall (max faces, half-spaces, min faces) in one affine map: d = S p + c
+        self._S = np.vstack([-np.eye(3), -self.normals, np.eye(3)])
+        self._c = np.concatenate([self.max, self.offsets, -self.min])
+        self._G_rows = np.vstack([np.eye(3), self.normals])  # C = G_rows @ Jp
+        self._lower = np.full(3 + k, -np.inf)  # half-spaces: one-sided
 
     def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
         p = configuration.ee.position
         Jp = configuration.ee.jacobian[:3]
-        k = len(self.offsets)
-        # distances to every wall: max faces, half-spaces, min faces; then one braking-rate pass
-        d = np.concatenate([self.max - p, self.offsets - self.normals @ p, p - self.min]) if k else \
-            np.concatenate([self.max - p, p - self.min])
+        k = self.rows - 3
+        d = self._S @ p
+        d += self._c
         np.maximum(d, 0.0, out=d)
-        rate = np.minimum(d * (1.0 / dt), np.sqrt((2.0 * self.brake) * d))
+        rate = np.sqrt((2.0 * self.brake) * d)  # braking-rate bound, and reaching the wall in one tick
+        np.minimum(rate, d * (1.0 / dt), out=rate)
         if not k:
             return Inequalities(Jp, -rate[3:], rate[:3])
-        G = np.vstack([Jp, self.normals @ Jp])
-        lower = np.concatenate([-rate[3 + k:], np.full(k, -np.inf)])
-        return Inequalities(G, lower, rate[: 3 + k])
+        lower = self._lower.copy()
+        np.negative(rate[3 + k:], out=lower[:3])
+        return Inequalities(self._G_rows @ Jp, lower, rate[: 3 + k])
 
     def contains(self, p: np.ndarray, tol: float = 0.0) -> bool:
         return bool((p >= self.min - tol).all() and (p <= self.max + tol).all()
@@ -436,6 +489,14 @@ class DiffIK:
             JointPositionLimit(model.lower, model.upper, model.acceleration),
         ]
         n = model.n
+        eye = np.eye(n)
+        self._S_pos = np.vstack([-eye, eye])  # fused joint box (see _box)
+        self._c_pos = np.concatenate([model.upper, -model.lower])
+        self._acc2 = np.concatenate([model.acceleration, model.acceleration])
+        self._vel2 = np.concatenate([model.velocity, model.velocity])
+        self._S_acc = np.vstack([eye, -eye])
+        self._adt2 = self._acc2 * dt
+        self._inv_dt = 1.0 / dt
         self._proxqp = proxqp
         self.reset()
         # The same QP with slack on the workspace rows: used only when the hard one is infeasible
@@ -447,7 +508,9 @@ class DiffIK:
         self._qp_soft.settings.eps_rel = 0.0
         self._qp_soft.settings.max_iter = 1000
         self._qp_soft.settings.verbose = False
-        self._eye = np.eye(n)
+        self._eye = _readonly(np.eye(n))
+        self._damping_eye = _readonly(self.damping * np.eye(n))
+        self.tasks: tuple[Task, ...] = (self.frame_task, self.posture_task)
         self.failures = 0
         self.soft_solves = 0
         self.solves = 0
@@ -467,13 +530,45 @@ class DiffIK:
         return Configuration(q, dq, self.model.kinematics(q))
 
     def _box(self, configuration: Configuration) -> tuple[np.ndarray, np.ndarray]:
-        vel, acc, pos = (lim.compute_qp_inequalities(configuration, self.dt) for lim in self.box_limits)
+        """Bounds on dq from the three joint limits (``box_limits``), fused into one pass.
+
+        The same numbers as intersecting the limits' own ``compute_qp_inequalities``
+        (tested), in stacked form: upper bounds of [dq; -dq] (2n,).
+        """
+        n = self.model.n
+        d = self._S_pos @ configuration.q  # distances to the limits [upper - q; q - lower]
+        d += self._c_pos
+        np.maximum(d, 0.0, out=d)
+        w = np.sqrt(self._acc2 * d)  # position limits with braking ...
+        np.minimum(w, d * self._inv_dt, out=w)
+        np.minimum(w, self._vel2, out=w)  # ... and velocity: where the joint may go
+        a = self._S_acc @ configuration.dq  # acceleration: [dq + a dt; -dq + a dt]
+        a += self._adt2
+        u2 = np.minimum(w, a)
+        hi = u2[:n]
+        lo = -u2[n:]
+        ok = lo <= hi
+        if not ok.all():
+            # The state left the feasible set (started outside the limits, or a real robot
+            # lagging): the acceleration limit wins and the joint heads back as fast as allowed.
+            bad = ~ok
+            slo, shi, alo, ahi = -w[n:], w[:n], -a[n:], a[:n]
+            x = np.clip(np.clip(0.0, slo, np.maximum(slo, shi)), alo, ahi)
+            lo = np.where(bad, x, lo)
+            hi = np.where(bad, x, hi)
+        return lo, hi
+
+    def _box_reference(self, configuration: Configuration) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_box` from the limit objects one by one (the reference the tests compare)."""
+        dt = self.dt
+        vel, acc, pos = [lim.compute_qp_inequalities(configuration, dt) for lim in self.box_limits]
         slo = np.maximum(vel.lower, pos.lower)  # where the joint may go
         shi = np.minimum(vel.upper, pos.upper)
         lo = np.maximum(slo, acc.lower)
         hi = np.minimum(shi, acc.upper)
-        bad = lo > hi
-        if bad.any():
+        ok = lo <= hi
+        if not ok.all():
+            bad = ~ok
             # The state left the feasible set (started outside the limits, or a real robot
             # lagging): the acceleration limit wins and the joint heads back as fast as allowed.
             x = np.clip(np.clip(0.0, slo, np.maximum(slo, shi)), acc.lower, acc.upper)
@@ -487,13 +582,11 @@ class DiffIK:
         Cost: sum over tasks of || sqrt(W) (J dq - e) ||^2 + damping || dq ||^2.
         """
         if tracking:
-            H = self.damping * self._eye
-            g = np.zeros(self.model.n)
-            for task in (self.frame_task, self.posture_task):
-                J = task.compute_jacobian(configuration)
-                WJ = task.weight[:, None] * J
-                H += J.T @ WJ
-                g -= WJ.T @ task.compute_error(configuration)
+            H, g = self._damping_eye, None
+            for task in self.tasks:
+                obj = task.compute_qp_objective(configuration)
+                H = H + obj.H
+                g = obj.c if g is None else g + obj.c
         else:
             H = self._eye
             g = np.zeros(self.model.n)
@@ -531,9 +624,12 @@ class DiffIK:
             x = np.clip(np.zeros(self.model.n), prob.lb, prob.ub)
             if not np.isfinite(x).all():
                 x = np.zeros(self.model.n)
-        x = np.clip(x, prob.lb, prob.ub)
-        q_next = np.clip(q + x * self.dt, self.model.lower, self.model.upper)
-        dq_next = (q_next - q) / self.dt
+        np.minimum(np.maximum(x, prob.lb, out=x), prob.ub, out=x)  # x is ours (a copy)
+        q_next = x * self.dt
+        q_next += q
+        np.minimum(np.maximum(q_next, self.model.lower, out=q_next), self.model.upper, out=q_next)
+        dq_next = q_next - q
+        dq_next *= 1.0 / self.dt
         return IKResult(dq_next, q_next, status, t2 - t1, time.perf_counter() - t0)
 
     SLACK_WEIGHT = 1e6
@@ -577,8 +673,9 @@ class DiffIK:
     def _solve_hard(self, p: QPProblem) -> np.ndarray | None:
         self.solves += 1
         qp = self._qp
-        l = np.maximum(p.l, -1e20)  # proxsuite wants finite bounds
-        u = np.minimum(p.u, 1e20)
+        l, u = p.l, p.u
+        if self.workspace.rows > 3:  # one-sided half-space rows: proxsuite wants finite bounds
+            l = np.maximum(l, -1e20)
         try:
             if not self._initialized:
                 qp.init(p.H, p.g, None, None, p.C, l, u, p.lb, p.ub)
@@ -595,14 +692,11 @@ class DiffIK:
             log.debug("proxsuite status %s after %d iterations", info.status, info.iter)
             self._initialized = False  # start cold next time
             return None
-        x = qp.results.x
-        if not np.isfinite(x).all():
+        x = qp.results.x.copy()  # results.x is a view of the solver's memory
+        # accept only a finite x that satisfies the hard constraints up to 1e-6: proxsuite's
+        # primal residual is the largest violation of C x and of the box, unscaled (the tests
+        # check it against the constraints); x @ x is NaN or inf as soon as one entry is
+        if not (info.pri_res <= 1e-6 and math.isfinite(x @ x)):
+            log.debug("proxsuite: rejected x (primal residual %.3g)", info.pri_res)
             return None
-        # accept only what satisfies the hard constraints (up to solver tolerance)
-        tol = 1e-6
-        if (x < p.lb - tol).any() or (x > p.ub + tol).any():
-            return None
-        Cx = p.C @ x
-        if (Cx > p.u + tol).any() or (Cx < p.l - tol).any():
-            return None
-        return x.copy()
+        return x

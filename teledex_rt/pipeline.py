@@ -41,9 +41,13 @@ def rotation_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
     import pinocchio as pin
 
-    q = pin.Quaternion(R).coeffs()  # x, y, z, w
-    out = np.array([q[3], q[0], q[1], q[2]])
-    return out if out[0] >= 0 else -out
+    out = pin.Quaternion(R).coeffs()[_WXYZ]  # coeffs: x, y, z, w
+    if out[0] < 0:
+        np.negative(out, out=out)
+    return out
+
+
+_WXYZ = np.array([3, 0, 1, 2])
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +74,7 @@ class CartesianTrajectory:
         self._target_R = np.eye(3)
         self.errors = 0
         self.ready = False
+        self._r_norm = 0.0  #: |rotation vector| of the current state [rad]
         self._dirty = True  # the target (or R_ref) changed since it was last given to ruckig
 
     def reset(self, position: np.ndarray, rotation: np.ndarray, twist: np.ndarray | None = None) -> None:
@@ -90,6 +92,7 @@ class CartesianTrajectory:
         self._target_p = position.copy()
         self._target_R = rotation.copy()
         self._dirty = True
+        self._r_norm = 0.0
         self.ready = True
 
     def set_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
@@ -108,10 +111,10 @@ class CartesianTrajectory:
         return np.array(cp[:3]), self._R_ref @ pin.exp3(np.array(cp[3:]))
 
     def _rebase(self) -> None:
+        if self._r_norm < REBASE_ANGLE:  # |r| of the current state (kept by step)
+            return
         inp = self._inp
         r = np.array(inp.current_position[3:])
-        if np.linalg.norm(r) < REBASE_ANGLE:
-            return
         # new reference = current orientation; express the rotation-vector rate as the body
         # angular velocity (Jexp at r) and the acceleration approximately the same way
         Jr = pin.Jexp3(r)
@@ -119,6 +122,7 @@ class CartesianTrajectory:
         inp.current_position = [*inp.current_position[:3], 0.0, 0.0, 0.0]
         inp.current_velocity = [*inp.current_velocity[:3], *(Jr @ np.array(inp.current_velocity[3:]))]
         inp.current_acceleration = [*inp.current_acceleration[:3], *(Jr @ np.array(inp.current_acceleration[3:]))]
+        self._r_norm = 0.0
         self._dirty = True
 
     def _update(self):
@@ -155,8 +159,9 @@ class CartesianTrajectory:
         ct = out.calculation_duration * 1e-6 if out.new_calculation else 0.0
         out.pass_to_input(inp)
         pos = np.array(out.new_position)
+        twist = np.array(out.new_velocity)
         r = pos[3:]
+        self._r_norm = math.sqrt(r @ r)
         R = self._R_ref @ pin.exp3(r)
-        w_body = pin.Jexp3(r) @ np.array(out.new_velocity[3:])
-        twist = np.concatenate([out.new_velocity[:3], R @ w_body])
+        twist[3:] = R @ (pin.Jexp3(r) @ twist[3:])  # rotation-vector rate -> base-frame angular velocity
         return Reference(pos[:3], R, twist, status, ct)

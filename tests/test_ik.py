@@ -168,3 +168,54 @@ def test_controller_errors_name_field_and_range(tmp_path):
         assert field in str(e.value) and "allowed" in str(e.value), str(e.value)
     with pytest.raises(ConfigError, match="xarm7"):
         ControllerConfig.load("no_such_robot")
+
+
+def test_kinematics_results_do_not_change_when_the_model_moves_on(robot):
+    """A kept EE pose is a value: Pinocchio's oMf is overwritten by the next pass, ours must not be."""
+    cfg, model = robot
+    rng = np.random.default_rng(11)
+    q0 = _random_q(model, rng)
+    k0 = model.kinematics(q0)
+    p, R, J = k0.position.copy(), k0.rotation.copy(), k0.jacobian.copy()
+    for _ in range(3):
+        model.kinematics(_random_q(model, rng))
+    np.testing.assert_array_equal(k0.position, p)
+    np.testing.assert_array_equal(k0.rotation, R)
+    np.testing.assert_array_equal(k0.jacobian, J)
+    assert model.kinematics(q0.copy()).position.tolist() == p.tolist()
+
+
+def test_fused_joint_box_equals_the_limits_one_by_one(robot):
+    """The hot path's one-pass joint box is the intersection of the three Limit objects,
+    inside, at and outside the position limits, at rest and moving fast."""
+    cfg, model = robot
+    ik = DiffIK(model, cfg, 1 / 500)
+    rng = np.random.default_rng(12)
+    span = model.upper - model.lower
+    for i in range(300):
+        q = rng.uniform(model.lower - 0.1 * span, model.upper + 0.1 * span) if i % 3 else _random_q(model, rng)
+        if i % 7 == 0:
+            q = np.where(rng.random(model.n) < 0.5, model.lower, model.upper)
+        dq = rng.uniform(-1.5, 1.5, model.n) * model.velocity * (i % 2)
+        c = ik.configuration(q, dq)
+        lo, hi = ik._box(c)
+        lo_ref, hi_ref = ik._box_reference(c)
+        np.testing.assert_allclose(lo, lo_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(hi, hi_ref, rtol=0, atol=1e-12)
+        assert (lo <= hi).all()
+
+
+def test_task_objectives_are_the_least_squares_of_error_and_jacobian(robot):
+    """Each task's (H, c) is J^T W J and -J^T W e (the posture task's shortcut included)."""
+    cfg, model = robot
+    ik = DiffIK(model, cfg, 1 / 500)
+    rng = np.random.default_rng(13)
+    q = _random_q(model, rng)
+    p, R = model.fk(_random_q(model, rng))
+    ik.frame_task.set_target(p, R, rng.normal(size=6))
+    c = ik.configuration(q, np.zeros(model.n))
+    for task in ik.tasks:
+        J, e, W = task.compute_jacobian(c), task.compute_error(c), np.diag(task.weight)
+        obj = task.compute_qp_objective(c)
+        np.testing.assert_allclose(obj.H, J.T @ W @ J, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(obj.c, -J.T @ W @ e, rtol=1e-12, atol=1e-15)
