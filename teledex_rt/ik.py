@@ -256,12 +256,27 @@ class FrameTask(Task):
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         ee = configuration.ee
-        e = np.empty(6)
-        np.subtract(self.target_position, ee.position, out=e[:3])
-        e[3:] = pin.log3(self.target_rotation @ ee.rotation.T)
+        e = np.concatenate((self.target_position - ee.position, pin.log3(self.target_rotation @ ee.rotation.T)))
         e *= self.gain
         e += self.feedforward
         return e
+
+    @property
+    def weight(self) -> np.ndarray:
+        """(6,) weights of the linear and angular rows (read-only: assign a new array to change them)."""
+        return self._weight
+
+    @weight.setter
+    def weight(self, value) -> None:
+        self._weight = _readonly(np.array(value, dtype=float).reshape(6))
+        self._wcol = self._weight[:, None]
+
+    def compute_qp_objective(self, configuration: Configuration) -> Objective:
+        J = configuration.ee.jacobian
+        WJ = self._wcol * J
+        c = self.compute_error(configuration) @ WJ
+        np.negative(c, out=c)
+        return Objective(J.T @ WJ, c)
 
     def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
         return configuration.ee.jacobian
@@ -272,11 +287,30 @@ class PostureTask(Task):
 
     def __init__(self, home: np.ndarray, weight: float, gain: float):
         self.home = home
-        self.weight = np.full(len(home), weight)
-        self.gain = gain
         self._eye = _readonly(np.eye(len(home)))
-        self._H = _readonly(np.diag(self.weight))
-        self._wg = _readonly(self.weight * gain)
+        self._gain = gain
+        self.weight = np.full(len(home), weight)
+
+    @property
+    def weight(self) -> np.ndarray:
+        """(n,) weights per joint (read-only: assign a new array to change them)."""
+        return self._weight
+
+    @weight.setter
+    def weight(self, value) -> None:
+        self._weight = _readonly(np.array(value, dtype=float).reshape(len(self.home)))
+        self._H = _readonly(np.diag(self._weight))
+        self._wg = _readonly(self._weight * self._gain)
+
+    @property
+    def gain(self) -> float:
+        """Posture gain [1/s]."""
+        return self._gain
+
+    @gain.setter
+    def gain(self, value: float) -> None:
+        self._gain = float(value)
+        self._wg = _readonly(self._weight * self._gain)
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         return self.gain * (self.home - configuration.q)
@@ -389,8 +423,10 @@ class WorkspaceLimit(Limit):
         d = self._S @ p
         d += self._c
         np.maximum(d, 0.0, out=d)
-        rate = np.sqrt((2.0 * self.brake) * d)  # braking-rate bound, and reaching the wall in one tick
-        np.minimum(rate, d * (1.0 / dt), out=rate)
+        rate = d * (2.0 * self.brake)  # braking-rate bound sqrt(2 a d), and reaching the wall in one tick
+        np.sqrt(rate, out=rate)
+        d *= 1.0 / dt
+        np.minimum(rate, d, out=rate)
         if not k:
             return Inequalities(Jp, -rate[3:], rate[:3])
         lower = self._lower.copy()
@@ -539,19 +575,20 @@ class DiffIK:
         d = self._S_pos @ configuration.q  # distances to the limits [upper - q; q - lower]
         d += self._c_pos
         np.maximum(d, 0.0, out=d)
-        w = np.sqrt(self._acc2 * d)  # position limits with braking ...
-        np.minimum(w, d * self._inv_dt, out=w)
+        w = d * self._acc2  # position limits with braking ...
+        np.sqrt(w, out=w)
+        d *= self._inv_dt
+        np.minimum(w, d, out=w)
         np.minimum(w, self._vel2, out=w)  # ... and velocity: where the joint may go
         a = self._S_acc @ configuration.dq  # acceleration: [dq + a dt; -dq + a dt]
         a += self._adt2
         u2 = np.minimum(w, a)
         hi = u2[:n]
         lo = -u2[n:]
-        ok = lo <= hi
-        if not ok.all():
+        bad = lo > hi
+        if np.count_nonzero(bad):
             # The state left the feasible set (started outside the limits, or a real robot
             # lagging): the acceleration limit wins and the joint heads back as fast as allowed.
-            bad = ~ok
             slo, shi, alo, ahi = -w[n:], w[:n], -a[n:], a[:n]
             x = np.clip(np.clip(0.0, slo, np.maximum(slo, shi)), alo, ahi)
             lo = np.where(bad, x, lo)
@@ -624,12 +661,14 @@ class DiffIK:
             x = np.clip(np.zeros(self.model.n), prob.lb, prob.ub)
             if not np.isfinite(x).all():
                 x = np.zeros(self.model.n)
-        np.minimum(np.maximum(x, prob.lb, out=x), prob.ub, out=x)  # x is ours (a copy)
+        np.maximum(x, prob.lb, out=x)  # x is ours (a copy)
+        np.minimum(x, prob.ub, out=x)
         q_next = x * self.dt
         q_next += q
-        np.minimum(np.maximum(q_next, self.model.lower, out=q_next), self.model.upper, out=q_next)
+        np.maximum(q_next, self.model.lower, out=q_next)
+        np.minimum(q_next, self.model.upper, out=q_next)
         dq_next = q_next - q
-        dq_next *= 1.0 / self.dt
+        dq_next *= self._inv_dt
         return IKResult(dq_next, q_next, status, t2 - t1, time.perf_counter() - t0)
 
     SLACK_WEIGHT = 1e6

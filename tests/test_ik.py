@@ -114,8 +114,8 @@ def test_joint_limit_is_approached_and_never_crossed():
     # push joint 4 (elbow, upper limit 3.927) by asking for a far pose: use the posture task alone
     ik.posture_task.home = model.home.copy()
     ik.posture_task.home[3] = 10.0
-    ik.posture_task.weight[:] = 1.0
-    ik.frame_task.weight[:] = 0.0
+    ik.posture_task.weight = np.ones(model.n)
+    ik.frame_task.weight = np.zeros(6)
     qs = []
     for _ in range(4000):
         res = ik.step(q, dq)
@@ -123,6 +123,7 @@ def test_joint_limit_is_approached_and_never_crossed():
         q, dq = res.q, res.dq
         qs.append(q[3])
     assert max(qs) <= model.upper[3]
+    assert max(qs) > model.upper[3] - 1e-3  # the posture task did push it there
     assert model.upper[3] - qs[-1] < 0.01  # it got there
 
 
@@ -219,3 +220,18 @@ def test_task_objectives_are_the_least_squares_of_error_and_jacobian(robot):
         obj = task.compute_qp_objective(c)
         np.testing.assert_allclose(obj.H, J.T @ W @ J, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(obj.c, -J.T @ W @ e, rtol=1e-12, atol=1e-15)
+
+
+def test_task_weights_cannot_be_changed_in_place_only_replaced():
+    """Cached objective terms follow a new weight; an in-place edit fails loudly instead of being ignored."""
+    cfg = ControllerConfig.load("xarm7")
+    model = KinematicModel(cfg.model, cfg.limits)
+    ik = DiffIK(model, cfg, 1 / 500)
+    with pytest.raises(ValueError):
+        ik.posture_task.weight[:] = 1.0
+    c = ik.configuration(model.home + 0.1, np.zeros(model.n))
+    ik.posture_task.weight = np.full(model.n, 2.0)
+    ik.posture_task.gain = 3.0
+    obj = ik.posture_task.compute_qp_objective(c)
+    np.testing.assert_allclose(np.diag(obj.H), 2.0)
+    np.testing.assert_allclose(obj.c, 2.0 * 3.0 * 0.1, rtol=1e-12)  # W gain (q - home)
