@@ -23,10 +23,11 @@ import time
 from pathlib import Path
 
 from .errors import ConfigError
+from .paths import resource_dir
 
 log = logging.getLogger(__name__)
 
-BENCH_DIR = Path(__file__).resolve().parent.parent / "benchmarks"
+BENCH_DIR = resource_dir("benchmarks")
 SUITES = ("link", "e2e", "loop", "arm", "hand")
 
 

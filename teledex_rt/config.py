@@ -17,8 +17,9 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigError
+from .paths import resource_dir
 
-CONTROLLERS_DIR = Path(__file__).resolve().parent.parent / "controllers"
+CONTROLLERS_DIR = resource_dir("controllers")
 
 
 def _presets(folder: Path) -> list[str]:

@@ -50,11 +50,12 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from .errors import ConfigError
+from .paths import resource_dir
 
 log = logging.getLogger(__name__)
 
 #: Folder of the preset files: ``filters/`` next to the ``teledex_rt`` package folder.
-FILTERS_DIR = Path(__file__).resolve().parent.parent / "filters"
+FILTERS_DIR = resource_dir("filters")
 
 
 # --------------------------------------------------------------------------- SO(3)
