@@ -111,6 +111,42 @@ def machine_info() -> dict:
     }
 
 
+def fixed_workload(target_us: float, n: int) -> dict:
+    """The machine's own jitter: a constant numpy workload of about target_us, timed n times.
+
+    The same instructions every run, so its p99 / median is what the machine (a shared VM's
+    scheduling, interrupts, caches) adds to any computation of that length: the floor under our
+    tick's p99.
+    """
+    A = np.eye(7) * 0.5 + 0.01
+    x0 = np.ones(7)
+
+    def work(k: int) -> None:
+        x = x0
+        for _ in range(k):
+            x = A @ x
+            x /= x.max()
+
+    k = 1
+    while True:  # calibrate the loop count to the target median
+        t = []
+        for _ in range(200):
+            t0 = time.perf_counter()
+            work(k)
+            t.append(time.perf_counter() - t0)
+        med = float(np.median(t)) * 1e6
+        if med >= target_us or k > 100_000:
+            break
+        k = max(k + 1, int(k * target_us / max(med, 1e-3)))
+    times = []
+    gc.collect()
+    for _ in range(n):
+        t0 = time.perf_counter()
+        work(k)
+        times.append(time.perf_counter() - t0)
+    return stats_us(times)
+
+
 def rotation_error(R_ref: np.ndarray, R: np.ndarray) -> float:
     """Angle between two rotations [rad]."""
     c = (np.trace(R_ref.T @ R) - 1.0) / 2.0
@@ -464,6 +500,7 @@ def bench_robot(name: str, items: list, repeats: int, solvers: tuple[str, ...], 
             stage_times[k].extend(v)
         deterministic &= bool(np.array_equal(r["final_q"], warm["final_q"]))
     out["stages"] = {k: stats_us(v) for k, v in stage_times.items()}
+    out["fixed_workload"] = fixed_workload(out["stages"]["total"]["median"], len(stage_times["total"]))
     c = warm["counters"]
     out["replay"] = {"samples": c.samples, "ticks": len(warm["final_q"]), "tracking_ticks": sum(len(s.refs) for s in segments),
                      "segments": len(segments), "engagements": c.engagements, "holds": dict(c.holds),
@@ -552,6 +589,13 @@ def markdown(results: list[dict], machine: dict, args) -> str:
         for k, lab in labels.items():
             s = r["stages"][k]
             L.append(f"| {r['robot']} | {lab} | {s['n']} | {fmt(s)} |")
+    L.append("")
+    for r in results:
+        tot, fw = r["stages"]["total"], r.get("fixed_workload")
+        if fw:
+            L.append(f"- {r['robot']}: a fixed workload of the same median on this machine, as many runs: median / p99 "
+                     f"{fw['median']:.1f} / {fw['p99']:.1f} us (p99 / median {fw['p99'] / fw['median']:.2f}); our tick: "
+                     f"p99 / median {tot['p99'] / tot['median']:.2f}")
     L += ["", "### IK step on the same EE reference (solve + integrate) and tracking error", "",
           "| robot | IK | QP solver | frame gain | steps | step median / p99 / max [us] | x ours median | x ours p99 "
           "| pos err median / max [mm] | rot err median / max [mrad] | vs next tick's ref: pos err median / max [mm] "
