@@ -9,6 +9,7 @@
     teledex-rt replay-episode demos.hdf5 --episode N                re-run a recorded episode, compare
     teledex-rt export demos.hdf5 --to lerobot --out DIR             a LeRobot dataset
     teledex-rt bench [--quick] [--out DIR] [--check BASELINE.json]  latency and jitter benchmarks
+    teledex-rt hardware build [--preset P] --out DIR                 the printable wrist mount: STL/STEP, guide, t_ph.toml
     teledex-rt trace FILE.jsonl                                      what a trace holds
 """
 
@@ -305,6 +306,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .record.cli import add_record_parsers
 
     add_record_parsers(sub)
+    from .hardware.cli import add_cli as add_hardware_parser
+
+    add_hardware_parser(sub)
 
     t = sub.add_parser("trace", help="summarise a trace file")
     t.add_argument("trace")

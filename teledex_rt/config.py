@@ -136,6 +136,36 @@ class Table:
                               f"a known key of [{self.prefix or 'top level'}]: {', '.join(sorted(self.used))}")
 
 
+def mount_offset(mount: str, base_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """T_PH of a printed wrist mount as (hand_offset [m], hand_rpy [rad]).
+
+    ``mount``: a preset of ``teledex-rt hardware`` (e.g. ``"M-iphone-15"``), or a path (relative to
+    the controller file) to the ``params.toml`` of a build or to its ``t_ph.toml``. Computed from the
+    mount's geometry with numpy only: no CAD library needed.
+
+    Raises:
+        ConfigError: an unknown preset, a missing or invalid file.
+    """
+    from .hardware import MountParams, load_t_ph, presets, rpy_from_matrix, t_ph
+
+    if mount.endswith(".toml"):
+        path = Path(mount) if os.path.isabs(mount) else base_dir / mount
+        try:
+            with open(path, "rb") as f:
+                data = tomllib.load(f)
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError("mapping.mount", mount, f"a readable params.toml or t_ph.toml ({exc})") from None
+        try:
+            T = load_t_ph(path) if "hand_offset" in data else t_ph(MountParams(**data))
+        except TypeError as exc:  # a key that is no MountParams field
+            raise ConfigError("mapping.mount", mount, f"a params.toml of teledex-rt hardware ({exc})") from None
+    else:
+        if mount not in presets():
+            raise ConfigError("mapping.mount", mount, f"a mount preset ({', '.join(presets())}) or a .toml path")
+        T = t_ph(MountParams.preset(mount))
+    return T[:3, 3].copy(), rpy_from_matrix(T[:3, :3])
+
+
 def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
     """Rotation from roll, pitch, yaw [rad] (URDF convention: R = Rz(yaw) Ry(pitch) Rx(roll))."""
     r, p, y = rpy
@@ -372,6 +402,12 @@ class ControllerConfig:
             if ax not in ("x", "y", "z"):
                 raise ConfigError("mapping.lock_position", list(locks), 'a list of "x", "y", "z"')
         ho = t.vector("hand_offset", None, 3, -2.0, 2.0, "m")
+        hand_rpy = t.vector("hand_rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad")
+        mount = t.string("mount", "")
+        if mount:
+            if ho is not None or "hand_rpy" in t.data:
+                raise ConfigError("mapping.mount", mount, "either mount or hand_offset/hand_rpy, not both")
+            ho, hand_rpy = mount_offset(mount, path.parent)
         mapping = MappingSpec(
             frame=t.string("frame", "paper", ("paper", "world")),
             alignment=rpy_matrix(t.vector("alignment_rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad")),
@@ -380,7 +416,7 @@ class ControllerConfig:
             lock_position=locks,
             lock_rotation=t.boolean("lock_rotation", False),
             hand_offset=ho,
-            hand_rotation=rpy_matrix(t.vector("hand_rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad")),
+            hand_rotation=rpy_matrix(hand_rpy),
         )
         t.finish()
 

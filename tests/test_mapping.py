@@ -88,3 +88,66 @@ def test_reengaging_never_jumps():
     m.engage(np.array([1.1, 0, 0]), np.eye(3), p1, R1)
     p2, R2 = m.target(np.array([1.1, 0, 0]), np.eye(3))
     np.testing.assert_allclose(p2, p1)
+
+
+def _wrist_controller(tmp_path, mapping_lines: str) -> ControllerConfig:
+    """controllers/xarm7.toml with extra [mapping] keys, written next to it in tmp_path."""
+    from teledex_rt.config import CONTROLLERS_DIR
+
+    text = (CONTROLLERS_DIR / "xarm7.toml").read_text()
+    text = text.replace("alignment_rpy = [1.57079633, 0.0, -1.57079633]", mapping_lines)
+    assert mapping_lines in text
+    path = tmp_path / "xarm7_wrist.toml"
+    path.write_text(text)
+    return ControllerConfig.load(path)
+
+
+def test_printed_mount_preset_drives_the_ee_with_the_hand(tmp_path):
+    """Wrist-mounted mode with the mount's own T_PH: the phone rides on the forearm (T_AP = T_AH T_PH^-1);
+    moving the hand 10 cm toward the fingers moves the EE 10 cm forward, rolling the forearm rolls the EE,
+    and the phone's own motion (a lever arm of ~13 cm) does not leak into the position."""
+    from teledex_rt.hardware import MountParams, t_ph
+
+    cfg = _wrist_controller(tmp_path, 'mount = "M-iphone-15"\nalignment_rpy = [0.0, 0.0, 0.0]')
+    T_PH = t_ph(MountParams.preset("M-iphone-15"))
+    np.testing.assert_allclose(cfg.mapping.hand_offset, T_PH[:3, 3], atol=1e-12)
+    np.testing.assert_allclose(cfg.mapping.hand_rotation, T_PH[:3, :3], atol=1e-9)
+    T_HP = np.linalg.inv(T_PH)
+
+    def phone(T_AH):  # where the AR tracking sees the phone when the hand is at T_AH
+        T = T_AH @ T_HP
+        return T[:3, 3], T[:3, :3]
+
+    m = Mapping(cfg.mapping)
+    hand0 = np.eye(4)
+    hand0[:3, 3] = [0.2, -0.1, 1.0]
+    ee_p, ee_R = np.array([0.3, 0.0, 0.4]), pin.exp3(np.array([np.pi, 0.0, 0.0]))
+    m.engage(*phone(hand0), ee_p, ee_R)
+    fwd = hand0.copy()
+    fwd[:3, 3] += hand0[:3, :3] @ [0.1, 0.0, 0.0]  # 10 cm toward the fingers
+    p, R = m.target(*phone(fwd))
+    np.testing.assert_allclose(p, ee_p + [0.1, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(R, ee_R, atol=1e-9)
+    roll = hand0.copy()
+    roll[:3, :3] = hand0[:3, :3] @ pin.exp3(np.array([0.3, 0.0, 0.0]))  # forearm rolls 0.3 rad, wrist still
+    p, R = m.target(*phone(roll))
+    np.testing.assert_allclose(p, ee_p, atol=1e-9)  # the phone swings 13 cm around; the EE stays
+    np.testing.assert_allclose(R @ ee_R.T, pin.exp3(np.array([0.3, 0.0, 0.0])), atol=1e-9)
+
+
+def test_mount_key_reads_a_build_file_and_refuses_bad_values(tmp_path):
+    from teledex_rt import ConfigError
+    from teledex_rt.hardware import MountParams, t_ph, t_ph_toml
+
+    params = MountParams.preset("L-iphone-se", camera_distance=170.0)
+    (tmp_path / "t_ph.toml").write_text(t_ph_toml(params))
+    (tmp_path / "params.toml").write_text(params.to_toml())
+    for name in ("t_ph.toml", "params.toml"):
+        cfg = _wrist_controller(tmp_path, f'mount = "{name}"')  # relative to the controller file
+        np.testing.assert_allclose(cfg.mapping.hand_offset, t_ph(params)[:3, 3], atol=1e-6)
+    with pytest.raises(ConfigError, match="mapping.mount.*XL-iphone-15.*M-iphone-15"):
+        _wrist_controller(tmp_path, 'mount = "XL-iphone-15"')
+    with pytest.raises(ConfigError, match="not both"):
+        _wrist_controller(tmp_path, 'mount = "M-iphone-15"\nhand_offset = [0.0, 0.0, 0.26]')
+    with pytest.raises(ConfigError, match="mapping.mount"):
+        _wrist_controller(tmp_path, 'mount = "missing.toml"')
