@@ -74,34 +74,49 @@ def _plots(out: Path, results: dict) -> list[str]:
     import numpy as np
 
     files = []
-    series = []
+    series = []  # (suite, label, values, anchor?, group key for the colour)
     for name, res in results.items():
-        for r in res.get("results", []) if isinstance(res.get("results"), list) else []:
+        rows = res.get("results", []) if isinstance(res.get("results"), list) else []
+        scalings = [r["scaling"] for r in rows if "scaling" in r]
+        for r in rows:
+            if scalings and r.get("scaling") not in (None, scalings[0]):
+                continue  # the hand suite: one scaling (the first) keeps the panel readable
             for key, vals in (r.get("samples") or {}).items():
-                tags = [str(r[k]) for k in ("kind", "robot", "method") if r.get(k)]
+                who = str(r.get("kind") or r.get("method") or "ours")
+                where = [str(r[k]).split(" (")[0] for k in ("robot", "sequence") if r.get(k)]
                 if r.get("rate_hz"):
-                    tags.append(f"{r['rate_hz']:.0f} Hz")
-                label = f"{name}: {key} ({', '.join(tags)})" if tags else f"{name}: {key}"
-                series.append((name, label, np.asarray(vals, float)))
-    if series:
-        fig, ax = plt.subplots(figsize=(9, 5))
-        for name, label, v in series:
-            if name == "loop":
-                continue
-            v = np.sort(v)
-            ax.plot(v, np.linspace(0, 1, len(v)), label=label, lw=1.2)
-        ax.set_xscale("log")
-        ax.set_xlabel("latency / compute time [us] (log)")
-        ax.set_ylabel("fraction of samples")
-        ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7)
-        ax.set_title("teledex-rt bench: latency and compute CDFs per stage")
+                    where.append(f"{r['rate_hz']:.0f} Hz")
+                label = f"{who}" + (f", {', '.join(where)}" if where else "")
+                anchor = not who.startswith("ours")
+                series.append((name, label, np.asarray(vals, float), anchor, ", ".join(where), key))
+    panels = [n for n in dict.fromkeys(s[0] for s in series) if n != "loop"]
+    if panels:
+        fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.4), squeeze=False)
+        for ax, name in zip(axes[0], panels):
+            mine = [s for s in series if s[0] == name]
+            groups = list(dict.fromkeys(s[4] for s in mine))
+            colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+            for _, label, v, anchor, group, _key in mine:
+                v = np.sort(v)
+                c = colours[groups.index(group) % len(colours)]
+                ls = "--" if anchor else ("-" if "vectors" not in label else ":")
+                ax.plot(v, np.linspace(0, 1, len(v)), label=label, lw=1.4, color=c, ls=ls)
+            ax.set_xscale("log")
+            ax.set_xlabel(f"{mine[0][5].replace('_us', '')} [us] (log)")
+            ax.set_ylabel("fraction of samples")
+            ax.grid(alpha=0.3, which="both")
+            ax.legend(fontsize=7, loc="lower right" if name == "hand" else "best")
+            sc = [r.get("scaling") for r in results[name].get("results", []) if r.get("scaling")]
+            has_anchor = any(s[3] for s in mine)
+            ax.set_title(name + (f" (scaling {sc[0]:g})" if sc else "") + (": dashed = anchor" if has_anchor else ""),
+                         fontsize=10)
+        fig.suptitle("teledex-rt bench: latency and compute CDFs (same run)")
         fig.tight_layout()
         p = out / "latency_cdf.png"
-        fig.savefig(p, dpi=110)
+        fig.savefig(p, dpi=100)
         plt.close(fig)
         files.append(str(p))
-        loop = [(label, v) for name, label, v in series if name == "loop"]
+        loop = [(label, v) for name, label, v, *_ in series if name == "loop"]
         if loop:
             fig, ax = plt.subplots(figsize=(9, 4))
             for label, v in loop:
