@@ -569,7 +569,8 @@ class DiffIK:
         """Bounds on dq from the three joint limits (``box_limits``), fused into one pass.
 
         The same numbers as intersecting the limits' own ``compute_qp_inequalities``
-        (tested), in stacked form: upper bounds of [dq; -dq] (2n,).
+        (the definitions; tests compare the two), in stacked form: upper bounds of
+        [dq; -dq] (2n,), a handful of numpy calls instead of three objects' worth.
         """
         n = self.model.n
         d = self._S_pos @ configuration.q  # distances to the limits [upper - q; q - lower]
@@ -591,24 +592,6 @@ class DiffIK:
             # lagging): the acceleration limit wins and the joint heads back as fast as allowed.
             slo, shi, alo, ahi = -w[n:], w[:n], -a[n:], a[:n]
             x = np.clip(np.clip(0.0, slo, np.maximum(slo, shi)), alo, ahi)
-            lo = np.where(bad, x, lo)
-            hi = np.where(bad, x, hi)
-        return lo, hi
-
-    def _box_reference(self, configuration: Configuration) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`_box` from the limit objects one by one (the reference the tests compare)."""
-        dt = self.dt
-        vel, acc, pos = [lim.compute_qp_inequalities(configuration, dt) for lim in self.box_limits]
-        slo = np.maximum(vel.lower, pos.lower)  # where the joint may go
-        shi = np.minimum(vel.upper, pos.upper)
-        lo = np.maximum(slo, acc.lower)
-        hi = np.minimum(shi, acc.upper)
-        ok = lo <= hi
-        if not ok.all():
-            bad = ~ok
-            # The state left the feasible set (started outside the limits, or a real robot
-            # lagging): the acceleration limit wins and the joint heads back as fast as allowed.
-            x = np.clip(np.clip(0.0, slo, np.maximum(slo, shi)), acc.lower, acc.upper)
             lo = np.where(bad, x, lo)
             hi = np.where(bad, x, hi)
         return lo, hi

@@ -186,6 +186,16 @@ def test_kinematics_results_do_not_change_when_the_model_moves_on(robot):
     assert model.kinematics(q0.copy()).position.tolist() == p.tolist()
 
 
+def _box_from_limits(ik, c):
+    """The joint box as the intersection of the three Limit objects (the definitions)."""
+    vel, acc, pos = [lim.compute_qp_inequalities(c, ik.dt) for lim in ik.box_limits]
+    slo, shi = np.maximum(vel.lower, pos.lower), np.minimum(vel.upper, pos.upper)  # where the joint may go
+    lo, hi = np.maximum(slo, acc.lower), np.minimum(shi, acc.upper)
+    bad = lo > hi  # outside the feasible set: the acceleration limit wins, heading back
+    x = np.clip(np.clip(0.0, slo, np.maximum(slo, shi)), acc.lower, acc.upper)
+    return np.where(bad, x, lo), np.where(bad, x, hi)
+
+
 def test_fused_joint_box_equals_the_limits_one_by_one(robot):
     """The hot path's one-pass joint box is the intersection of the three Limit objects,
     inside, at and outside the position limits, at rest and moving fast."""
@@ -200,7 +210,7 @@ def test_fused_joint_box_equals_the_limits_one_by_one(robot):
         dq = rng.uniform(-1.5, 1.5, model.n) * model.velocity * (i % 2)
         c = ik.configuration(q, dq)
         lo, hi = ik._box(c)
-        lo_ref, hi_ref = ik._box_reference(c)
+        lo_ref, hi_ref = _box_from_limits(ik, c)
         np.testing.assert_allclose(lo, lo_ref, rtol=0, atol=1e-12)
         np.testing.assert_allclose(hi, hi_ref, rtol=0, atol=1e-12)
         assert (lo <= hi).all()
