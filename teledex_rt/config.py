@@ -146,7 +146,8 @@ def mount_offset(mount: str, base_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     Raises:
         ConfigError: an unknown preset, a missing or invalid file.
     """
-    from .hardware import MountParams, load_t_ph, presets, rpy_from_matrix, t_ph
+    from .hardware import MountParams, presets, rpy_from_matrix, t_ph
+    from .hardware.tph import is_t_ph, t_ph_from_toml
 
     if mount.endswith(".toml"):
         path = Path(mount) if os.path.isabs(mount) else base_dir / mount
@@ -156,7 +157,7 @@ def mount_offset(mount: str, base_dir: Path) -> tuple[np.ndarray, np.ndarray]:
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise ConfigError("mapping.mount", mount, f"a readable params.toml or t_ph.toml ({exc})") from None
         try:
-            T = load_t_ph(path) if "hand_offset" in data else t_ph(MountParams(**data))
+            T = t_ph_from_toml(data) if is_t_ph(data) else t_ph(MountParams(**data))  # the file read once
         except TypeError as exc:  # a key that is no MountParams field
             raise ConfigError("mapping.mount", mount, f"a params.toml of teledex-rt hardware ({exc})") from None
     else:

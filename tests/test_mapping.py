@@ -142,7 +142,8 @@ def test_mount_key_reads_a_build_file_and_refuses_bad_values(tmp_path):
     params = MountParams.preset("L-iphone-se", camera_distance=170.0)
     (tmp_path / "t_ph.toml").write_text(t_ph_toml(params))
     (tmp_path / "params.toml").write_text(params.to_toml())
-    for name in ("t_ph.toml", "params.toml"):
+    (tmp_path / "t_ph_table.toml").write_text("[mapping]\n" + t_ph_toml(params))  # pasted under a header
+    for name in ("t_ph.toml", "params.toml", "t_ph_table.toml"):
         cfg = _wrist_controller(tmp_path, f'mount = "{name}"')  # relative to the controller file
         np.testing.assert_allclose(cfg.mapping.hand_offset, t_ph(params)[:3, 3], atol=1e-6)
     with pytest.raises(ConfigError, match="mapping.mount.*XL-iphone-15.*M-iphone-15"):

@@ -22,7 +22,7 @@ from ..errors import ConfigError
 from .layout import layout
 from .params import MountParams
 
-__all__ = ["t_ph", "rpy_from_matrix", "t_ph_toml", "load_t_ph", "t_ph_from_keys"]
+__all__ = ["t_ph", "rpy_from_matrix", "t_ph_toml", "load_t_ph", "t_ph_from_keys", "t_ph_from_toml", "is_t_ph"]
 
 
 def t_ph(params: MountParams) -> np.ndarray:
@@ -86,6 +86,20 @@ def load_t_ph(path: str | os.PathLike) -> np.ndarray:
         raise ConfigError("t_ph", os.fspath(path), "an existing t_ph.toml") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("t_ph", os.fspath(path), f"valid TOML ({exc})") from None
+    return t_ph_from_toml(data)
+
+
+def is_t_ph(data: dict) -> bool:
+    """Whether parsed TOML is a T_PH snippet (keys, or a ``[mapping]`` table holding them)."""
+    return "hand_offset" in data.get("mapping", data)
+
+
+def t_ph_from_toml(data: dict) -> np.ndarray:
+    """4x4 from a parsed ``t_ph.toml`` (its keys, or a ``[mapping]`` table holding them).
+
+    Raises:
+        ConfigError: a key is missing or not 3 numbers.
+    """
     data = data.get("mapping", data)
     for key in ("hand_offset", "hand_rpy"):
         v = data.get(key)
