@@ -413,13 +413,18 @@ def run_ik(runner, segments: list[Segment], fk: KinematicModel, timed: bool = Tr
 def breakdown(cfg: ControllerConfig, segments: list[Segment], dt: float) -> dict:
     """Where our IK part of the tick spends its time, in the tick's order ([us] per tick).
 
-    Uses DiffIK's pieces (configuration, problem, _solve) the way ``DiffIK.step`` does, then the FK
-    of the command as ``Pipeline.tick`` does (its kinematics are reused by the next tick's step).
+    Uses DiffIK's pieces (kinematics, _assemble, _solve, ik_kernel.integrate) the way
+    ``DiffIK.step`` does, then the FK of the command as ``Pipeline.tick`` does (its kinematics
+    are reused by the next tick's step).
     """
+    from teledex_rt import ik_kernel
+    from teledex_rt.ik import Configuration
+
     ours = OursIK(cfg, dt)
     ik, model = ours.ik, ours.model
-    parts = {"kinematics at q (cached from the previous tick's FK)": [], "QP assembly (2 tasks, 4 limits)": [],
-             "QP solve (proxsuite update + solve + checks)": [], "clip + integrate": [],
+    parts = {"kinematics at q (cached from the previous tick's FK)": [],
+             "QP assembly (log3 + one compiled call: 2 tasks, 4 limits)": [],
+             "QP solve (proxsuite update + solve + checks)": [], "clip + integrate (compiled)": [],
              "FK + Jacobian of the command (KinematicModel.fk)": [],
              "  of which pinocchio computeFrameJacobian (C++ call)": [], "quaternion of the command": []}
     keys = list(parts)
@@ -431,18 +436,17 @@ def breakdown(cfg: ControllerConfig, segments: list[Segment], dt: float) -> dict
         for p, R, ff in seg.refs:
             ik.frame_task.set_target(p, R, ff)
             t0 = time.perf_counter()
-            conf = ik.configuration(q, dq)
+            conf = Configuration(q, dq, model.kinematics(q))
             t1 = time.perf_counter()
-            prob = ik.problem(conf, True)
+            ik._assemble(conf, True)
             t2 = time.perf_counter()
-            x = ik._solve(prob)
+            x = ik._solve()
             t3 = time.perf_counter()
             iters.append(int(ik._qp.results.info.iter))
             if x is None:
                 x = np.zeros(model.n)
-            x = np.clip(x, prob.lb, prob.ub)
-            q_next = np.clip(q + x * dt, model.lower, model.upper)
-            dq = (q_next - q) / dt
+            q_next, dq = np.empty(model.n), np.empty(model.n)
+            ik_kernel.integrate(x, ik._lb, ik._ub, q, dt, 1.0 / dt, model.lower, model.upper, q_next, dq)
             q = q_next
             t4 = time.perf_counter()
             qf = model._full(q).copy()

@@ -10,7 +10,9 @@ EE kinematics), small :class:`Task` classes (``compute_error`` /
 - a workspace box and half-spaces on the EE position, linearised per tick,
   with a braking margin so the wall can always be respected.
 
-The QP is solved by proxsuite's dense solver (warm-started, tight eps) in the
+These objects define the QP (:meth:`DiffIK.problem`); in the control path the
+same numbers come from one compiled call (:mod:`teledex_rt.ik_kernel`, tested
+equal). The QP is solved by proxsuite's dense solver (warm-started, tight eps) in the
 hot path; :meth:`QPProblem.solve_reference` solves the same problem through
 qpsolvers (daqp) as the solver-agnostic reference the tests cross-check. A
 failed or infeasible solve degrades to a safe command (decelerate within the
@@ -25,10 +27,12 @@ import logging
 import math
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
 
+from . import ik_kernel
 from .config import ControllerConfig, LimitSpec, ModelSpec, WorkspaceSpec
 from .errors import ConfigError, TeledexError
 from .models import find_frame, find_model, load_pinocchio
@@ -53,9 +57,11 @@ def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
 
 
 # ----------------------------------------------------------------------------- kinematics
-@dataclass(frozen=True)
-class EEKinematics:
+class EEKinematics(NamedTuple):
     """End-effector pose and Jacobian in the base frame.
+
+    The records of the control path (this, :class:`Configuration`, :class:`IKResult`) are
+    named tuples: immutable like a frozen dataclass, built in a third of its time.
 
     Attributes:
         position: (3,) [m].
@@ -190,8 +196,7 @@ class KinematicModel:
 
 
 # ----------------------------------------------------------------------------- configuration, tasks, limits
-@dataclass(frozen=True)
-class Configuration:
+class Configuration(NamedTuple):
     """Read-only state the tasks and limits see in one tick.
 
     Attributes:
@@ -244,15 +249,30 @@ class FrameTask(Task):
     def __init__(self, position_weight: float, orientation_weight: float, gain: float):
         self.weight = np.array([position_weight] * 3 + [orientation_weight] * 3)
         self.gain = gain
-        self.target_position = np.zeros(3)
-        self.target_rotation = np.eye(3)
-        self.feedforward = np.zeros(6)
+        self.set_target(np.zeros(3), np.eye(3))
 
     def set_target(self, position: np.ndarray, rotation: np.ndarray, twist: np.ndarray | None = None) -> None:
-        """Target pose (base frame) and feedforward twist [m/s, rad/s]."""
-        self.target_position = position
-        self.target_rotation = rotation
-        self.feedforward = np.zeros(6) if twist is None else twist
+        """Target pose (base frame: position [m], rotation matrix) and feedforward twist [m/s, rad/s]."""
+        self._p = np.asarray(position, dtype=float).reshape(3)  # float64: what the compiled step takes
+        self._R = np.asarray(rotation, dtype=float).reshape(3, 3)
+        self._ff = self._zero6 if twist is None else np.asarray(twist, dtype=float).reshape(6)
+
+    _zero6 = _readonly(np.zeros(6))
+
+    @property
+    def target_position(self) -> np.ndarray:
+        """(3,) [m] (set with :meth:`set_target`)."""
+        return self._p
+
+    @property
+    def target_rotation(self) -> np.ndarray:
+        """(3, 3) (set with :meth:`set_target`)."""
+        return self._R
+
+    @property
+    def feedforward(self) -> np.ndarray:
+        """(6,) [m/s, rad/s] (set with :meth:`set_target`)."""
+        return self._ff
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         ee = configuration.ee
@@ -286,10 +306,20 @@ class PostureTask(Task):
     """Pull toward a posture: desired dq = gain * (q_home - q)."""
 
     def __init__(self, home: np.ndarray, weight: float, gain: float):
+        self._n = len(home)
         self.home = home
-        self._eye = _readonly(np.eye(len(home)))
+        self._eye = _readonly(np.eye(self._n))
         self._gain = gain
-        self.weight = np.full(len(home), weight)
+        self.weight = np.full(self._n, weight)
+
+    @property
+    def home(self) -> np.ndarray:
+        """(n,) posture target [rad] (assigning copies it as float64)."""
+        return self._home
+
+    @home.setter
+    def home(self, value) -> None:
+        self._home = np.array(value, dtype=float).reshape(self._n)
 
     @property
     def weight(self) -> np.ndarray:
@@ -298,7 +328,7 @@ class PostureTask(Task):
 
     @weight.setter
     def weight(self, value) -> None:
-        self._weight = _readonly(np.array(value, dtype=float).reshape(len(self.home)))
+        self._weight = _readonly(np.array(value, dtype=float).reshape(self._n))
         self._H = _readonly(np.diag(self._weight))
         self._wg = _readonly(self._weight * self._gain)
 
@@ -480,8 +510,7 @@ class IKStatus(enum.Enum):
     FALLBACK = "fallback"  #: solver failed or infeasible: decelerating within the limits
 
 
-@dataclass(frozen=True)
-class IKResult:
+class IKResult(NamedTuple):
     """One tick of the IK.
 
     Attributes:
@@ -519,20 +548,24 @@ class DiffIK:
         self.damping = ik.damping
         self.hold_deceleration = ik.hold_deceleration
         self.workspace = WorkspaceLimit(config.workspace)
-        self.box_limits: list[Limit] = [
+        self.box_limits: tuple[Limit, ...] = (
             JointVelocityLimit(model.velocity),
             JointAccelerationLimit(model.acceleration),
             JointPositionLimit(model.lower, model.upper, model.acceleration),
-        ]
+        )
         n = model.n
-        eye = np.eye(n)
-        self._S_pos = np.vstack([-eye, eye])  # fused joint box (see _box)
-        self._c_pos = np.concatenate([model.upper, -model.lower])
-        self._acc2 = np.concatenate([model.acceleration, model.acceleration])
-        self._vel2 = np.concatenate([model.velocity, model.velocity])
-        self._S_acc = np.vstack([eye, -eye])
-        self._adt2 = self._acc2 * dt
         self._inv_dt = 1.0 / dt
+        self._zero3 = _readonly(np.zeros(3))
+        # the compiled assembly's constants, packed (see ik_kernel.assemble) ...
+        self._lim = _readonly(np.vstack([model.upper, model.lower, model.acceleration, model.velocity,
+                                         model.acceleration * dt]))
+        self._ws = _readonly(np.hstack([self.workspace._S, self.workspace._c[:, None]]))
+        # ... and its output (proxsuite copies what it is given); l, u, lb, ub are row views
+        k = self.workspace.rows
+        self._H, self._g, self._C = np.zeros((n, n)), np.zeros(n), np.zeros((k, n))
+        self._lu, self._box_buf = np.zeros((2, k)), np.zeros((2, n))
+        self._l, self._u = self._lu
+        self._lb, self._ub = self._box_buf
         self._proxqp = proxqp
         self.reset()
         # The same QP with slack on the workspace rows: used only when the hard one is infeasible
@@ -545,7 +578,6 @@ class DiffIK:
         self._qp_soft.settings.max_iter = 1000
         self._qp_soft.settings.verbose = False
         self._eye = _readonly(np.eye(n))
-        self._damping_eye = _readonly(self.damping * np.eye(n))
         self.tasks: tuple[Task, ...] = (self.frame_task, self.posture_task)
         self.failures = 0
         self.soft_solves = 0
@@ -555,7 +587,10 @@ class DiffIK:
         """Forget the warm start (a fresh solver): replays start identical."""
         self._qp = self._proxqp.dense.QP(self.model.n, 0, self.workspace.rows, True)
         s = self._qp.settings
-        s.eps_abs = 1e-9  # proxsuite's default 1e-5 can return the previous (warm) solution unchanged
+        # proxsuite's default 1e-5 can return the previous (warm) solution unchanged; 1e-8 saves
+        # an iteration (~4 us) but lands up to 5e-2 rad/s off daqp's exact solution on random
+        # panda states (1e-9: < 1e-6 there; the tests compare at 1e-5)
+        s.eps_abs = 1e-9
         s.eps_rel = 0.0
         s.max_iter = 200
         s.initial_guess = self._proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
@@ -566,100 +601,103 @@ class DiffIK:
         return Configuration(q, dq, self.model.kinematics(q))
 
     def _box(self, configuration: Configuration) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds on dq from the three joint limits (``box_limits``), fused into one pass.
+        """Bounds on dq: the intersection of the three joint limits (``box_limits``).
 
-        The same numbers as intersecting the limits' own ``compute_qp_inequalities``
-        (the definitions; tests compare the two), in stacked form: upper bounds of
-        [dq; -dq] (2n,), a handful of numpy calls instead of three objects' worth.
+        Where the state left the feasible set (started outside the limits, or a real robot
+        lagging) the bounds cross: there the acceleration limit wins and the joint heads back
+        as fast as allowed.
         """
-        n = self.model.n
-        d = self._S_pos @ configuration.q  # distances to the limits [upper - q; q - lower]
-        d += self._c_pos
-        np.maximum(d, 0.0, out=d)
-        w = d * self._acc2  # position limits with braking ...
-        np.sqrt(w, out=w)
-        d *= self._inv_dt
-        np.minimum(w, d, out=w)
-        np.minimum(w, self._vel2, out=w)  # ... and velocity: where the joint may go
-        a = self._S_acc @ configuration.dq  # acceleration: [dq + a dt; -dq + a dt]
-        a += self._adt2
-        u2 = np.minimum(w, a)
-        hi = u2[:n]
-        lo = -u2[n:]
+        vel, acc, pos = (lim.compute_qp_inequalities(configuration, self.dt) for lim in self.box_limits)
+        slo, shi = np.maximum(vel.lower, pos.lower), np.minimum(vel.upper, pos.upper)  # where the joint may go
+        lo, hi = np.maximum(slo, acc.lower), np.minimum(shi, acc.upper)
         bad = lo > hi
-        if np.count_nonzero(bad):
-            # The state left the feasible set (started outside the limits, or a real robot
-            # lagging): the acceleration limit wins and the joint heads back as fast as allowed.
-            slo, shi, alo, ahi = -w[n:], w[:n], -a[n:], a[:n]
-            x = np.clip(np.clip(0.0, slo, np.maximum(slo, shi)), alo, ahi)
-            lo = np.where(bad, x, lo)
-            hi = np.where(bad, x, hi)
-        return lo, hi
+        x = np.clip(np.clip(0.0, slo, np.maximum(slo, shi)), acc.lower, acc.upper)
+        return np.where(bad, x, lo), np.where(bad, x, hi)
 
     def problem(self, configuration: Configuration, tracking: bool = True) -> QPProblem:
-        """The QP of this tick (tracking False: only damping, i.e. brake toward rest).
+        """The QP of this tick from its definitions: the tasks' objectives and the limits' inequalities.
 
-        Cost: sum over tasks of || sqrt(W) (J dq - e) ||^2 + damping || dq ||^2.
+        Cost: sum over tasks of || sqrt(W) (J dq - e) ||^2 + damping || dq ||^2 (tracking False:
+        || dq ||^2 in a box of gentler deceleration, i.e. brake toward rest). The control path
+        computes the same numbers in one compiled call (:meth:`compiled_problem`; tests compare).
         """
         if tracking:
-            H, g = self._damping_eye, None
+            H, g = self.damping * self._eye, np.zeros(self.model.n)
             for task in self.tasks:
                 obj = task.compute_qp_objective(configuration)
                 H = H + obj.H
-                g = obj.c if g is None else g + obj.c
+                g = g + obj.c
         else:
             H = self._eye
             g = np.zeros(self.model.n)
         lb, ub = self._box(configuration)
         if not tracking:
-            # brake: the box of a gentler deceleration, the nearest velocity to rest
             d = self.model.acceleration * self.dt * self.hold_deceleration
             lb = np.minimum(np.maximum(lb, configuration.dq - d), ub)
             ub = np.maximum(np.minimum(ub, configuration.dq + d), lb)
         ws = self.workspace.compute_qp_inequalities(configuration, self.dt)
         return QPProblem(H, g, ws.G, ws.lower, ws.upper, lb, ub)
 
+    def _assemble(self, configuration: Configuration, tracking: bool) -> int:
+        """The compiled QP assembly into the solver buffers; the number of repaired joint boxes."""
+        ee, ft, pt, ws, m = configuration.ee, self.frame_task, self.posture_task, self.workspace, self.model
+        rot_err = pin.log3(ft.target_rotation.dot(ee.rotation.T)) if tracking else self._zero3  # .dot: 0.4 us less than @
+        return ik_kernel.assemble(
+            ee.jacobian, ee.position, rot_err, ft.target_position, ft.feedforward, ft.gain,
+            configuration.q, configuration.dq, tracking,
+            ft.weight, pt.weight, pt.gain, pt.home, self.damping,
+            self._lim, self._inv_dt, self.dt * self.hold_deceleration, self._ws, self.workspace.brake,
+            self._H, self._g, self._C, self._lu, self._box_buf)
+
+    def compiled_problem(self, configuration: Configuration, tracking: bool = True) -> QPProblem:
+        """The QP the control path solves (compiled assembly; equal to :meth:`problem`), as copies."""
+        self._assemble(configuration, tracking)
+        l = self._l.copy()
+        l[l <= -ik_kernel.BIG] = -np.inf
+        return QPProblem(self._H.copy(), self._g.copy(), self._C.copy(), l, self._u.copy(),
+                         self._lb.copy(), self._ub.copy())
+
     def step(self, q: np.ndarray, dq: np.ndarray, tracking: bool = True) -> IKResult:
         """One QP; the frame task's target must be set before. Never raises, never NaN."""
         t0 = time.perf_counter()
-        configuration = self.configuration(q, dq)
-        prob = self.problem(configuration, tracking)
+        configuration = Configuration(q, dq, self.model.kinematics(q))
+        self._assemble(configuration, tracking)
+        lb, ub = self._lb, self._ub
         t1 = time.perf_counter()
         x = None
         if not tracking:
             # braking: the velocity nearest to rest in the (gentler) box, exact (0 once at rest),
             # unless it would push the EE through a wall: then the QP decides
-            x = np.clip(np.zeros(self.model.n), prob.lb, prob.ub)
-            Cx = prob.C @ x
-            if (Cx > prob.u).any() or (Cx < prob.l).any():
+            x = np.clip(0.0, lb, ub)
+            Cx = self._C @ x
+            if (Cx > self._u).any() or (Cx < self._l).any():
                 x = None
         if x is None:
-            x = self._solve(prob)
+            x = self._solve()
         t2 = time.perf_counter()
         status = IKStatus.OK
-        if x is None:
+        q_next, dq_next = np.empty(self.model.n), np.empty(self.model.n)
+        if x is None or not ik_kernel.integrate(x, lb, ub, q, self.dt, self._inv_dt, self.model.lower,
+                                                 self.model.upper, q_next, dq_next):
             status = IKStatus.FALLBACK
             self.failures += 1
             # decelerate: the velocity nearest to rest within the box (acceleration limits included)
-            x = np.clip(np.zeros(self.model.n), prob.lb, prob.ub)
-            if not np.isfinite(x).all():
-                x = np.zeros(self.model.n)
-        np.maximum(x, prob.lb, out=x)  # x is ours (a copy)
-        np.minimum(x, prob.ub, out=x)
-        q_next = x * self.dt
-        q_next += q
-        np.maximum(q_next, self.model.lower, out=q_next)
-        np.minimum(q_next, self.model.upper, out=q_next)
-        dq_next = q_next - q
-        dq_next *= self._inv_dt
+            x = np.clip(0.0, lb, ub)
+            if not ik_kernel.integrate(x, lb, ub, q, self.dt, self._inv_dt, self.model.lower,
+                                       self.model.upper, q_next, dq_next):
+                x = np.zeros(self.model.n)  # a NaN state: hold still
+                ik_kernel.integrate(x, x, x, np.nan_to_num(q), self.dt, self._inv_dt, self.model.lower,
+                                    self.model.upper, q_next, dq_next)
         return IKResult(dq_next, q_next, status, t2 - t1, time.perf_counter() - t0)
 
     SLACK_WEIGHT = 1e6
 
-    def _solve(self, p: QPProblem) -> np.ndarray | None:
-        x = self._solve_hard(p)
+    def _solve(self) -> np.ndarray | None:
+        """Solve the assembled QP: hard workspace, else soft (joint limits always hard)."""
+        x = self._solve_hard()
         if x is None:
-            x = self._solve_soft(p)
+            l = np.where(self._l <= -ik_kernel.BIG, -np.inf, self._l)
+            x = self._solve_soft(QPProblem(self._H, self._g, self._C, l, self._u, self._lb, self._ub))
             if x is not None:
                 self.soft_solves += 1
         return x
@@ -692,18 +730,16 @@ class DiffIK:
             return None
         return x.copy()
 
-    def _solve_hard(self, p: QPProblem) -> np.ndarray | None:
+    def _solve_hard(self) -> np.ndarray | None:
         self.solves += 1
         qp = self._qp
-        l, u = p.l, p.u
-        if self.workspace.rows > 3:  # one-sided half-space rows: proxsuite wants finite bounds
-            l = np.maximum(l, -1e20)
+        H, g, C, l, u, lb, ub = self._H, self._g, self._C, self._l, self._u, self._lb, self._ub
         try:
             if not self._initialized:
-                qp.init(p.H, p.g, None, None, p.C, l, u, p.lb, p.ub)
+                qp.init(H, g, None, None, C, l, u, lb, ub)
                 self._initialized = True
             else:
-                qp.update(p.H, p.g, None, None, p.C, l, u, p.lb, p.ub, update_preconditioner=False)
+                qp.update(H, g, None, None, C, l, u, lb, ub, update_preconditioner=False)
             qp.solve()
         except Exception as exc:  # noqa: BLE001 - never raise in the control path
             log.warning("proxsuite failed: %s", exc)
@@ -714,11 +750,10 @@ class DiffIK:
             log.debug("proxsuite status %s after %d iterations", info.status, info.iter)
             self._initialized = False  # start cold next time
             return None
-        x = qp.results.x.copy()  # results.x is a view of the solver's memory
-        # accept only a finite x that satisfies the hard constraints up to 1e-6: proxsuite's
-        # primal residual is the largest violation of C x and of the box, unscaled (the tests
-        # check it against the constraints); x @ x is NaN or inf as soon as one entry is
-        if not (info.pri_res <= 1e-6 and math.isfinite(x @ x)):
+        # accept only an x that satisfies the hard constraints up to 1e-6: proxsuite's primal
+        # residual is the largest violation of C x and of the box, unscaled (the tests check it
+        # against the constraints); NaN fails the comparison, and integrate() refuses NaN in x
+        if not info.pri_res <= 1e-6:
             log.debug("proxsuite: rejected x (primal residual %.3g)", info.pri_res)
             return None
-        return x
+        return qp.results.x  # a view of the solver's memory: used before the next solve

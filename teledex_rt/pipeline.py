@@ -17,6 +17,7 @@ import enum
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -50,8 +51,7 @@ def rotation_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
 _WXYZ = np.array([3, 0, 1, 2])
 
 
-@dataclass(frozen=True)
-class Timings:
+class Timings(NamedTuple):
     """Per-stage compute time of one tick [s]."""
 
     trajectory: float = 0.0
@@ -60,9 +60,8 @@ class Timings:
     total: float = 0.0
 
 
-@dataclass(frozen=True)
-class Tick:
-    """One control tick's output (base frame).
+class Tick(NamedTuple):
+    """One control tick's output (base frame); immutable (a named tuple: cheap to build at 1 kHz).
 
     Attributes:
         t: Tick time [s] (wall clock live, trace time in replay).
@@ -83,7 +82,7 @@ class Tick:
     status: Status
     reason: str
     ik_fallback: bool
-    timings: Timings = field(default=Timings(), compare=False)
+    timings: Timings = Timings()
     hand_q: np.ndarray | None = None  #: finger joint command [rad] (dexterous mode), else None
 
     def robot_command(self) -> tuple[np.ndarray, np.ndarray]:

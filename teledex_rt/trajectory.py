@@ -13,7 +13,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -32,8 +32,7 @@ class TrajectoryStatus(enum.Enum):
     ERROR = "error"  #: ruckig refused the input: the reference holds (brakes) and it is counted
 
 
-@dataclass(frozen=True)
-class Reference:
+class Reference(NamedTuple):
     """The Cartesian reference of one tick (base frame).
 
     Attributes:

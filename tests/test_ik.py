@@ -186,34 +186,77 @@ def test_kinematics_results_do_not_change_when_the_model_moves_on(robot):
     assert model.kinematics(q0.copy()).position.tolist() == p.tolist()
 
 
-def _box_from_limits(ik, c):
-    """The joint box as the intersection of the three Limit objects (the definitions)."""
-    vel, acc, pos = [lim.compute_qp_inequalities(c, ik.dt) for lim in ik.box_limits]
-    slo, shi = np.maximum(vel.lower, pos.lower), np.minimum(vel.upper, pos.upper)  # where the joint may go
-    lo, hi = np.maximum(slo, acc.lower), np.minimum(shi, acc.upper)
-    bad = lo > hi  # outside the feasible set: the acceleration limit wins, heading back
-    x = np.clip(np.clip(0.0, slo, np.maximum(slo, shi)), acc.lower, acc.upper)
-    return np.where(bad, x, lo), np.where(bad, x, hi)
+def _assert_same_qp(a, b, what):
+    for name in ("H", "g", "C", "l", "u", "lb", "ub"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape, (what, name)
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=f"{what}: {name}")
 
 
-def test_fused_joint_box_equals_the_limits_one_by_one(robot):
-    """The hot path's one-pass joint box is the intersection of the three Limit objects,
-    inside, at and outside the position limits, at rest and moving fast."""
+def test_compiled_qp_equals_the_tasks_and_limits(robot):
+    """The control path's compiled QP is the one the Task and Limit objects define, tracking and
+    braking, inside, at and outside the joint limits, at rest and moving fast, with half-spaces."""
+    import dataclasses
+
     cfg, model = robot
-    ik = DiffIK(model, cfg, 1 / 500)
+    hs = np.array([[0.0, 0.0, -1.0, -0.05], [1.0, 1.0, 0.0, 0.6]])  # z >= 5 cm, x + y <= 0.6 / sqrt(2) m
     rng = np.random.default_rng(12)
     span = model.upper - model.lower
-    for i in range(300):
-        q = rng.uniform(model.lower - 0.1 * span, model.upper + 0.1 * span) if i % 3 else _random_q(model, rng)
-        if i % 7 == 0:
-            q = np.where(rng.random(model.n) < 0.5, model.lower, model.upper)
-        dq = rng.uniform(-1.5, 1.5, model.n) * model.velocity * (i % 2)
-        c = ik.configuration(q, dq)
-        lo, hi = ik._box(c)
-        lo_ref, hi_ref = _box_from_limits(ik, c)
-        np.testing.assert_allclose(lo, lo_ref, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(hi, hi_ref, rtol=0, atol=1e-12)
-        assert (lo <= hi).all()
+    for ws in (cfg.workspace, dataclasses.replace(cfg.workspace, halfspaces=hs)):
+        ik = DiffIK(model, dataclasses.replace(cfg, workspace=ws), 1 / 500)
+        for i in range(200):
+            q = rng.uniform(model.lower - 0.1 * span, model.upper + 0.1 * span) if i % 3 else _random_q(model, rng)
+            if i % 7 == 0:
+                q = np.where(rng.random(model.n) < 0.5, model.lower, model.upper)
+            dq = rng.uniform(-1.5, 1.5, model.n) * model.velocity * (i % 2)
+            p, R = model.fk(_random_q(model, rng))
+            ik.frame_task.set_target(p + rng.normal(0, 0.3, 3), R, rng.normal(size=6) * (i % 2))
+            c = ik.configuration(q, dq)
+            for tracking in (True, False):
+                fast, ref = ik.compiled_problem(c, tracking), ik.problem(c, tracking)
+                _assert_same_qp(fast, ref, f"sample {i} tracking={tracking}")
+                assert (fast.lb <= fast.ub).all()
+
+
+def test_compiled_qp_follows_weights_gains_and_posture_changes():
+    cfg = ControllerConfig.load("xarm7")
+    model = KinematicModel(cfg.model, cfg.limits)
+    ik = DiffIK(model, cfg, 1 / 500)
+    q = model.home + 0.2
+    p, R = model.fk(model.home)
+    ik.frame_task.set_target(p + 0.05, R)
+    ik.frame_task.weight = [2.0, 2.0, 2.0, 0.0, 0.0, 0.5]
+    ik.frame_task.gain = 7  # an int: taken as a float
+    ik.posture_task.weight = np.linspace(0.1, 1.0, model.n)
+    ik.posture_task.gain = 3.0
+    ik.posture_task.home = (model.home + 0.3).tolist()  # a list: copied as float64
+    ik.damping = 0.25
+    c = ik.configuration(q, np.zeros(model.n))
+    _assert_same_qp(ik.compiled_problem(c), ik.problem(c), "after changes")
+
+
+def test_the_control_path_never_compiles_and_takes_any_float_input():
+    """The compiled functions are built at import; targets given as lists, float32, read-only or
+    strided arrays are taken as they are, without a compile (a 0.5 s stall) or an error mid-loop."""
+    from teledex_rt import ik_kernel
+
+    cfg = ControllerConfig.load("panda")
+    model = KinematicModel(cfg.model, cfg.limits)
+    ik = DiffIK(model, cfg, 1 / 500)
+    p, R = model.fk(model.home)
+    ro = p.copy()
+    ro.flags.writeable = False
+    strided = np.repeat(p, 2)[::2]
+    targets = [(list(p), R.tolist(), None), (p.astype(np.float32), R.astype(np.float32), np.zeros(6, np.float32)),
+               (ro, np.asfortranarray(R), [0.0] * 6), (strided, R, np.zeros(12)[::2])]
+    q, dq = model.home.copy(), np.zeros(model.n)
+    for tp, tR, ff in targets:
+        ik.frame_task.set_target(tp, tR, ff)
+        for tracking in (True, False):
+            res = ik.step(q, dq, tracking=tracking)
+            assert res.status == IKStatus.OK
+            q, dq = res.q, res.dq
+    assert len(ik_kernel.assemble.signatures) == 1 and len(ik_kernel.integrate.signatures) == 1
 
 
 def test_task_objectives_are_the_least_squares_of_error_and_jacobian(robot):
