@@ -110,8 +110,6 @@ class CartesianTrajectory:
         return np.array(cp[:3]), self._R_ref @ pin.exp3(np.array(cp[3:]))
 
     def _rebase(self) -> None:
-        if self._r_norm < REBASE_ANGLE:  # |r| of the current state (kept by step)
-            return
         inp = self._inp
         r = np.array(inp.current_position[3:])
         # new reference = current orientation; express the rotation-vector rate as the body
@@ -133,21 +131,22 @@ class CartesianTrajectory:
 
     def step(self) -> Reference:
         """Advance one control period."""
-        self._rebase()
+        if self._r_norm >= REBASE_ANGLE:  # |r| of the current state (kept below)
+            self._rebase()
         inp, out = self._inp, self._out
         if self._dirty:  # unchanged input: ruckig only samples its trajectory (no recalculation)
-            r_target = pin.log3(self._R_ref.T @ self._target_R)
+            r_target = pin.log3(self._R_ref.T.dot(self._target_R))
             inp.target_position = [*self._target_p, *r_target]
             self._dirty = False
         res = self._update()
-        if res not in (Result.Working, Result.Finished):
+        if res not in _OK:
             self.errors += 1
             log.warning("ruckig refused the input (%s): holding", res)
             # brake: keep the state, aim at it (the next tick can succeed)
             inp.target_position = list(inp.current_position)
             self._dirty = True
             res = self._update()
-            if res not in (Result.Working, Result.Finished):
+            if res not in _OK:
                 inp.current_velocity = [0.0] * 6
                 inp.current_acceleration = [0.0] * 6
                 p, R = self.current_pose()
@@ -157,10 +156,14 @@ class CartesianTrajectory:
             status = TrajectoryStatus.WORKING if res == Result.Working else TrajectoryStatus.FINISHED
         ct = out.calculation_duration * 1e-6 if out.new_calculation else 0.0
         out.pass_to_input(inp)
-        pos = np.array(out.new_position)
+        new = out.new_position
+        pos = np.array(new)
         twist = np.array(out.new_velocity)
         r = pos[3:]
-        self._r_norm = math.sqrt(r @ r)
-        R = self._R_ref @ pin.exp3(r)
-        twist[3:] = R @ (pin.Jexp3(r) @ twist[3:])  # rotation-vector rate -> base-frame angular velocity
+        self._r_norm = math.hypot(new[3], new[4], new[5])
+        R = self._R_ref.dot(pin.exp3(r))  # .dot: cheaper than @ on 3 x 3
+        twist[3:] = R.dot(pin.Jexp3(r).dot(twist[3:]))  # rotation-vector rate -> base-frame angular velocity
         return Reference(pos[:3], R, twist, status, ct)
+
+
+_OK = (Result.Working, Result.Finished)
