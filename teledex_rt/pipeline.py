@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -30,6 +31,9 @@ from .mapping import Mapping
 from .trajectory import CartesianTrajectory, TrajectoryStatus
 
 log = logging.getLogger(__name__)
+
+
+FRAME_PERIOD = 1.0 / 60.0  #: [s] the app's pose rate (ARKit): a sample later than 1.5 of these is missed
 
 
 class Status(str, enum.Enum):
@@ -163,6 +167,7 @@ class Pipeline:
         self._need_edge = self.sup.enable != "always"
         self._last_accept_t: float | None = None
         self._last_sample_t: float | None = None
+        self._last_predict_t = -math.inf
         self._jump_until: float | None = None
         self._target: tuple[np.ndarray, np.ndarray] | None = None
         self._enabled = False
@@ -334,8 +339,12 @@ class Pipeline:
             last = self._last_accept_t
             if last is None or t - last > self.sup.stale_after:
                 self._hold("stale stream")
-            elif self._last_sample_t is not None and t - self._last_sample_t > 1.5 / 60.0:
-                est = self.filter.predict(t)  # a missed frame: follow the prediction
+            elif (self._last_sample_t is not None and t - self._last_sample_t > 1.5 * FRAME_PERIOD
+                  and t - self._last_predict_t >= FRAME_PERIOD):
+                # a missed frame: follow the prediction, at the phone's frame rate (ruckig
+                # interpolates between targets; re-planning every tick would only cost time)
+                self._last_predict_t = t
+                est = self.filter.predict(t)
                 if est is not None and est.predicted:
                     self._set_target(est.position, est.rotation)
         else:

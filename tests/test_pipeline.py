@@ -166,6 +166,44 @@ def test_relocalisation_jump_is_gated_and_reanchored():
     assert pipe.counters.engagements == 2
 
 
+def test_a_short_dropout_is_bridged_by_the_prediction_at_the_phone_rate():
+    """The phone moves at 0.1 m/s along y and goes quiet for 0.12 s (< stale_after): the arm keeps
+    moving through the gap on the filter's prediction, re-targeted at 60 Hz, not on every tick."""
+    p0 = np.zeros(3)
+    items = [LinkEvent(0.0, "connect", "p", 1)]
+    t, seq = 0.01, 0
+    for button, dur in ((False, 0.1), (True, 1.0)):  # release, then press and move
+        for _ in range(int(dur * 60)):
+            if button:
+                p0 = p0 + np.array([0.0, 0.1 / 60, 0.0])
+            items.append(_sample(t, seq, 1, p0, np.eye(3), button=button))
+            t, seq = t + 1 / 60, seq + 1
+    gap_start = t
+    t += 0.12
+    p0 = p0 + np.array([0.0, 0.1 * 0.12, 0.0])  # the hand kept moving
+    for _ in range(30):
+        p0 = p0 + np.array([0.0, 0.1 / 60, 0.0])
+        items.append(_sample(t, seq, 1, p0, np.eye(3)))
+        t, seq = t + 1 / 60, seq + 1
+    pipe = pipeline("xarm7")
+    predictions = []
+    predict = pipe.filter.predict
+    pipe.filter.predict = lambda tt: predictions.append(tt) or predict(tt)
+    ticks = list(replay(items, pipe))
+    gap = [k for k in ticks if gap_start + 0.04 < k.t < gap_start + 0.12]
+    assert all(k.status == Status.TRACKING for k in gap)
+    u = gap[-1].ee_pos - gap[0].ee_pos
+    u /= np.linalg.norm(u)
+    speeds = [(b.ee_pos - a.ee_pos) @ u * 500 for a, b in zip(gap, gap[1:])]
+    assert min(speeds) > 0.05  # still moving with the hand [m/s] (it moves at 0.1)
+    back = [k for k in ticks if gap_start + 0.12 < k.t < gap_start + 0.4]
+    assert min((b.ee_pos - a.ee_pos) @ u for a, b in zip(back, back[1:])) > 0  # no going back after
+    during = [tt for tt in predictions if gap_start < tt < gap_start + 0.12]
+    assert 3 <= len(during) <= 0.12 * 60 + 1  # one re-target per missed frame (ticks: 60)
+    steps = [np.linalg.norm(b.ee_pos - a.ee_pos) for a, b in zip(ticks, ticks[1:])]
+    assert max(steps) < 0.8 / 500 + 1e-4  # and no jump when the samples are back
+
+
 def test_disconnect_holds_and_a_new_connection_needs_a_new_press():
     items = build_stream([("still", 0.3, None), ("reach", 0.4, [0.0, 0.05, 0.0]), ("reconnect", 0.2, None),
                           ("still", 0.5, None)])
