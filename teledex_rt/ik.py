@@ -567,6 +567,7 @@ class DiffIK:
         self._l, self._u = self._lu
         self._lb, self._ub = self._box_buf
         self._proxqp = proxqp
+        self._SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
         self.reset()
         # The same QP with slack on the workspace rows: used only when the hard one is infeasible
         # (the joints cannot brake the EE in time; joint limits stay hard, the wall is missed by
@@ -722,7 +723,7 @@ class DiffIK:
         except Exception as exc:  # noqa: BLE001 - never raise in the control path
             log.warning("proxsuite failed (soft workspace): %s", exc)
             return None
-        if qp.results.info.status != self._proxqp.QPSolverOutput.PROXQP_SOLVED:
+        if qp.results.info.status != self._SOLVED:
             return None
         x = qp.results.x[:n]
         tol = 1e-6
@@ -746,7 +747,7 @@ class DiffIK:
             self._initialized = False
             return None
         info = qp.results.info
-        if info.status != self._proxqp.QPSolverOutput.PROXQP_SOLVED:
+        if info.status != self._SOLVED:
             log.debug("proxsuite status %s after %d iterations", info.status, info.iter)
             self._initialized = False  # start cold next time
             return None
