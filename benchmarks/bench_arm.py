@@ -565,6 +565,15 @@ def bench_robot(name: str, items: list, repeats: int, solvers: tuple[str, ...], 
                "p99_ratio": st["p99"] / base["p99"]}
         rows.append(row)
     out["ik"] = rows
+    # distributions for the report's CDF panel: our IK step (and tick), the anchors' steps
+    def sub(v):
+        a = np.sort(np.asarray(v, float) * 1e6)
+        return a[:: max(1, len(a) // 2000)].round(2).tolist()
+
+    out["samples"] = {"ik_step_us": sub(times[0])}
+    out["anchor_samples"] = {f"{rn.name} ({rn.settings['solver']})": sub(times[i])
+                             for i, rn in enumerate(runners) if not rn.name.startswith("ours")}
+    out["tick_samples_us"] = sub(stage_times["total"])
     # sanity: ours alone reproduces the pipeline's commands
     q_pipe = np.array([q for s in segments for q in s.q])
     out["ours_alone_vs_pipeline_max_dq_rad"] = float(np.abs(last[0]["q"] - q_pipe).max())

@@ -71,6 +71,7 @@ def _plots(out: Path, results: dict) -> list[str]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
     import numpy as np
 
     files = []
@@ -78,14 +79,23 @@ def _plots(out: Path, results: dict) -> list[str]:
     for name, res in results.items():
         rows = res.get("results", []) if isinstance(res.get("results"), list) else []
         scalings = [r["scaling"] for r in rows if "scaling" in r]
-        for r in rows:
+        for i, r in enumerate(rows):
             if scalings and r.get("scaling") not in (None, scalings[0]):
                 continue  # the hand suite: one scaling (the first) keeps the panel readable
+            if "anchor_samples" in r and i:
+                continue  # the arm suite: one robot (the first), likewise
+            if r.get("tick_samples_us"):
+                series.append((name, f"ours, full tick, {r['robot']}", np.asarray(r["tick_samples_us"], float),
+                               False, "tick", "time_us"))
+            for label, vals in (r.get("anchor_samples") or {}).items():
+                series.append((name, f"{label}, IK step, {r['robot']}", np.asarray(vals, float), True, label, "time_us"))
             for key, vals in (r.get("samples") or {}).items():
                 who = str(r.get("kind") or r.get("method") or "ours")
                 where = [str(r[k]).split(" (")[0] for k in ("robot", "sequence") if r.get(k)]
                 if r.get("rate_hz"):
                     where.append(f"{r['rate_hz']:.0f} Hz")
+                if key == "ik_step_us":
+                    where.insert(0, "IK step")
                 label = f"{who}" + (f", {', '.join(where)}" if where else "")
                 anchor = not who.startswith("ours")
                 series.append((name, label, np.asarray(vals, float), anchor, ", ".join(where), key))
@@ -102,6 +112,9 @@ def _plots(out: Path, results: dict) -> list[str]:
                 ls = "--" if anchor else ("-" if "vectors" not in label else ":")
                 ax.plot(v, np.linspace(0, 1, len(v)), label=label, lw=1.4, color=c, ls=ls)
             ax.set_xscale("log")
+            ax.xaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))  # 10, 20, 50, ...
+            ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             ax.set_xlabel(f"{mine[0][5].replace('_us', '')} [us] (log)")
             ax.set_ylabel("fraction of samples")
             ax.grid(alpha=0.3, which="both")

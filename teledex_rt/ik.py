@@ -24,7 +24,6 @@ from __future__ import annotations
 import abc
 import enum
 import logging
-import math
 import time
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -641,7 +640,7 @@ class DiffIK:
 
     def _assemble(self, configuration: Configuration, tracking: bool) -> int:
         """The compiled QP assembly into the solver buffers; the number of repaired joint boxes."""
-        ee, ft, pt, ws, m = configuration.ee, self.frame_task, self.posture_task, self.workspace, self.model
+        ee, ft, pt = configuration.ee, self.frame_task, self.posture_task
         rot_err = pin.log3(ft.target_rotation.dot(ee.rotation.T)) if tracking else self._zero3  # .dot: 0.4 us less than @
         return ik_kernel.assemble(
             ee.jacobian, ee.position, rot_err, ft.target_position, ft.feedforward, ft.gain,
