@@ -14,10 +14,13 @@ own calls; only the arithmetic between them is here.
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numba
 from numba import types
+
+log = logging.getLogger(__name__)
 
 BIG = 1e20  #: "no bound" for proxsuite, which wants finite bounds
 
@@ -33,7 +36,19 @@ _ASSEMBLE = types.int64(_IN2, _IN1, _IN1, _IN1, _IN1, _f8, _IN1, _IN1, types.boo
 _INTEGRATE = types.boolean(_IN1, _IN1, _IN1, _IN1, _f8, _f8, _IN1, _IN1, _OUT1, _OUT1)
 
 
-@numba.njit(_ASSEMBLE, cache=True, nogil=True)
+def _compiled(signature):
+    """numba.njit with the signature, cached on disk (beside the module or in the user's cache)
+    where numba finds a writable place; else compiled at each start (~1 s at import)."""
+    def wrap(fn):
+        try:
+            return numba.njit(signature, cache=True, nogil=True)(fn)
+        except RuntimeError as exc:  # "no locator available": a read-only install without a home
+            log.info("numba cannot cache %s (%s): compiling at each start", fn.__name__, exc)
+            return numba.njit(signature, nogil=True)(fn)
+    return wrap
+
+
+@_compiled(_ASSEMBLE)
 def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
              w6, wp, posture_gain, home, damping, lim, inv_dt, hold_step, ws, brake,
              H, g, C, lu, box):  # pragma: no cover - compiled (its Python source is tested through numba)
@@ -134,7 +149,7 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
     return bad
 
 
-@numba.njit(_INTEGRATE, cache=True, nogil=True)
+@_compiled(_INTEGRATE)
 def integrate(x, lb, ub, q, dt, inv_dt, lower, upper, q_out, dq_out):  # pragma: no cover - compiled
     """x clipped to its box, q_out = q + x dt within [lower, upper], dq_out = (q_out - q) / dt.
 

@@ -288,3 +288,24 @@ def test_task_weights_cannot_be_changed_in_place_only_replaced():
     obj = ik.posture_task.compute_qp_objective(c)
     np.testing.assert_allclose(np.diag(obj.H), 2.0)
     np.testing.assert_allclose(obj.c, 2.0 * 3.0 * 0.1, rtol=1e-12)  # W gain (q - home)
+
+
+def test_the_kernels_still_build_where_numba_has_nowhere_to_cache():
+    """A read-only install without a home directory: numba finds no cache location; the
+    kernels then compile at import instead of failing it."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numba.core.caching as c\n"
+        "impl = getattr(c, 'CacheImpl', None) or c._CacheImpl\n"  # (numba < 0.61: _CacheImpl)
+        "impl._locator_classes = []\n"  # what numba sees when nothing is writable
+        "import numpy as np\n"
+        "from teledex_rt import ik_kernel as k\n"
+        "q = np.zeros(2); out = np.empty(2)\n"
+        "assert k.integrate(np.ones(2), -q - 1, q + 1, q, 0.5, 2.0, q - 1, q + 1, out, np.empty(2))\n"
+        "print(out.tolist(), k.assemble.signatures != [])\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["[0.5,", "0.5]", "True"]
