@@ -638,11 +638,11 @@ class DiffIK:
         ws = self.workspace.compute_qp_inequalities(configuration, self.dt)
         return QPProblem(H, g, ws.G, ws.lower, ws.upper, lb, ub)
 
-    def _assemble(self, configuration: Configuration, tracking: bool) -> int:
-        """The compiled QP assembly into the solver buffers; the number of repaired joint boxes."""
+    def _assemble(self, configuration: Configuration, tracking: bool) -> None:
+        """The compiled QP assembly into the solver buffers."""
         ee, ft, pt = configuration.ee, self.frame_task, self.posture_task
         rot_err = pin.log3(ft.target_rotation.dot(ee.rotation.T)) if tracking else self._zero3  # .dot: 0.4 us less than @
-        return ik_kernel.assemble(
+        ik_kernel.assemble(
             ee.jacobian, ee.position, rot_err, ft.target_position, ft.feedforward, ft.gain,
             configuration.q, configuration.dq, tracking,
             ft.weight, pt.weight, pt.gain, pt.home, self.damping,

@@ -30,7 +30,7 @@ BIG = 1e20  #: "no bound" for proxsuite, which wants finite bounds
 _f8 = types.float64
 _IN1, _IN2 = types.Array(_f8, 1, "A", readonly=True), types.Array(_f8, 2, "A", readonly=True)
 _OUT1, _OUT2 = types.Array(_f8, 1, "C"), types.Array(_f8, 2, "C")
-_ASSEMBLE = types.int64(_IN2, _IN1, _IN1, _IN1, _IN1, _f8, _IN1, _IN1, types.boolean,
+_ASSEMBLE = types.void(_IN2, _IN1, _IN1, _IN1, _IN1, _f8, _IN1, _IN1, types.boolean,
                         _IN1, _IN1, _f8, _IN1, _f8, _IN2, _f8, _f8, _IN2, _f8,
                         _OUT2, _OUT1, _OUT2, _OUT2, _OUT2)
 _INTEGRATE = types.boolean(_IN1, _IN1, _IN1, _IN1, _f8, _f8, _IN1, _IN1, _OUT1, _OUT1)
@@ -71,9 +71,9 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
         H, g, C, lu, box: Output buffers (n, n), (n,), (3 + k, n), (2, 3 + k) rows l, u,
             (2, n) rows lb, ub.
 
-    Returns:
-        The number of joints whose box was empty (state outside the feasible set; repaired:
-        the acceleration limit wins and the joint heads back as fast as allowed).
+    Where a joint's box comes out empty (the state left the feasible set: started outside
+    the limits, or a real robot lagging) the acceleration limit wins and the joint heads
+    back as fast as allowed.
     """
     n = q.shape[0]
     upper, lower, acc, vel, adt = lim[0], lim[1], lim[2], lim[3], lim[4]
@@ -106,7 +106,6 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
             for j in range(n):
                 H[i, j] = 1.0 if i == j else 0.0
     # ---- joint box: position limits with braking, velocity, acceleration
-    bad = 0
     for i in range(n):
         d_up = max(upper[i] - q[i], 0.0)
         d_dn = max(q[i] - lower[i], 0.0)
@@ -117,7 +116,6 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
         hi = min(w_up, a_up)
         lo = -min(w_dn, a_dn)
         if lo > hi:
-            bad += 1
             x = min(max(0.0, -w_dn), max(-w_dn, w_up))
             x = min(max(x, -a_dn), a_up)
             lo = x
@@ -146,7 +144,6 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
         l[3 + h] = -BIG
         for j in range(n):
             C[3 + h, j] = -(ws[3 + h, 0] * J[0, j] + ws[3 + h, 1] * J[1, j] + ws[3 + h, 2] * J[2, j])
-    return bad
 
 
 @_compiled(_INTEGRATE)

@@ -24,6 +24,7 @@ from .config import TrajectorySpec
 log = logging.getLogger(__name__)
 
 REBASE_ANGLE = 1.0  #: [rad] rotation vector norm past which R_ref is moved to the current orientation
+_OK = (Result.Working, Result.Finished)
 
 
 class TrajectoryStatus(enum.Enum):
@@ -165,5 +166,3 @@ class CartesianTrajectory:
         twist[3:] = R.dot(pin.Jexp3(r).dot(twist[3:]))  # rotation-vector rate -> base-frame angular velocity
         return Reference(pos[:3], R, twist, status, ct)
 
-
-_OK = (Result.Working, Result.Finished)
