@@ -418,7 +418,6 @@ def breakdown(cfg: ControllerConfig, segments: list[Segment], dt: float) -> dict
     are reused by the next tick's step).
     """
     from teledex_rt import ik_kernel
-    from teledex_rt.ik import Configuration
 
     ours = OursIK(cfg, dt)
     ik, model = ours.ik, ours.model
@@ -436,7 +435,7 @@ def breakdown(cfg: ControllerConfig, segments: list[Segment], dt: float) -> dict
         for p, R, ff in seg.refs:
             ik.frame_task.set_target(p, R, ff)
             t0 = time.perf_counter()
-            conf = Configuration(q, dq, model.kinematics(q))
+            conf = ik.configuration(q, dq)
             t1 = time.perf_counter()
             ik._assemble(conf, True)
             t2 = time.perf_counter()

@@ -660,7 +660,7 @@ class DiffIK:
     def step(self, q: np.ndarray, dq: np.ndarray, tracking: bool = True) -> IKResult:
         """One QP; the frame task's target must be set before. Never raises, never NaN."""
         t0 = time.perf_counter()
-        configuration = Configuration(q, dq, self.model.kinematics(q))
+        configuration = self.configuration(q, dq)
         self._assemble(configuration, tracking)
         lb, ub = self._lb, self._ub
         t1 = time.perf_counter()
@@ -677,18 +677,19 @@ class DiffIK:
         t2 = time.perf_counter()
         status = IKStatus.OK
         q_next, dq_next = np.empty(self.model.n), np.empty(self.model.n)
-        if x is None or not ik_kernel.integrate(x, lb, ub, q, self.dt, self._inv_dt, self.model.lower,
-                                                 self.model.upper, q_next, dq_next):
+        if x is None or not self._integrate(x, lb, ub, q, q_next, dq_next):
             status = IKStatus.FALLBACK
             self.failures += 1
             # decelerate: the velocity nearest to rest within the box (acceleration limits included)
-            x = np.clip(0.0, lb, ub)
-            if not ik_kernel.integrate(x, lb, ub, q, self.dt, self._inv_dt, self.model.lower,
-                                       self.model.upper, q_next, dq_next):
+            if not self._integrate(np.clip(0.0, lb, ub), lb, ub, q, q_next, dq_next):
                 x = np.zeros(self.model.n)  # a NaN state: hold still
-                ik_kernel.integrate(x, x, x, np.nan_to_num(q), self.dt, self._inv_dt, self.model.lower,
-                                    self.model.upper, q_next, dq_next)
+                self._integrate(x, x, x, np.nan_to_num(q), q_next, dq_next)
         return IKResult(dq_next, q_next, status, t2 - t1, time.perf_counter() - t0)
+
+    def _integrate(self, x, lb, ub, q, q_next, dq_next) -> bool:
+        """x clipped to [lb, ub], integrated for dt from q within the position limits (compiled)."""
+        m = self.model
+        return ik_kernel.integrate(x, lb, ub, q, self.dt, self._inv_dt, m.lower, m.upper, q_next, dq_next)
 
     SLACK_WEIGHT = 1e6
 
