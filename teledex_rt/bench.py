@@ -75,6 +75,13 @@ def _plots(out: Path, results: dict) -> list[str]:
     import numpy as np
 
     files = []
+
+    def save(fig, name: str, dpi: int) -> None:
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=dpi)
+        plt.close(fig)
+        files.append(str(out / name))
+
     series = []  # (suite, label, values, anchor?, group key for the colour)
     for name, res in results.items():
         rows = res.get("results", []) if isinstance(res.get("results"), list) else []
@@ -124,11 +131,7 @@ def _plots(out: Path, results: dict) -> list[str]:
             ax.set_title(name + (f" (scaling {sc[0]:g})" if sc else "") + (": dashed = anchor" if has_anchor else ""),
                          fontsize=10)
         fig.suptitle("teledex-rt bench: latency and compute CDFs (same run)")
-        fig.tight_layout()
-        p = out / "latency_cdf.png"
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
-        files.append(str(p))
+        save(fig, "latency_cdf.png", 100)
         loop = [(label, v) for name, label, v, *_ in series if name == "loop"]
         if loop:
             fig, ax = plt.subplots(figsize=(9, 4))
@@ -139,11 +142,7 @@ def _plots(out: Path, results: dict) -> list[str]:
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
             ax.set_title("teledex-rt bench: control-loop period error over time")
-            fig.tight_layout()
-            p = out / "loop_period.png"
-            fig.savefig(p, dpi=110)
-            plt.close(fig)
-            files.append(str(p))
+            save(fig, "loop_period.png", 110)
     return files
 
 
