@@ -413,11 +413,10 @@ def run_ik(runner, segments: list[Segment], fk: KinematicModel, timed: bool = Tr
 def breakdown(cfg: ControllerConfig, segments: list[Segment], dt: float) -> dict:
     """Where our IK part of the tick spends its time, in the tick's order ([us] per tick).
 
-    Uses DiffIK's pieces (kinematics, _assemble, _solve, ik_kernel.integrate) the way
+    Uses DiffIK's pieces (kinematics, _assemble, _solve, _integrate) the way
     ``DiffIK.step`` does, then the FK of the command as ``Pipeline.tick`` does (its kinematics
     are reused by the next tick's step).
     """
-    from teledex_rt import ik_kernel
 
     ours = OursIK(cfg, dt)
     ik, model = ours.ik, ours.model
@@ -445,7 +444,7 @@ def breakdown(cfg: ControllerConfig, segments: list[Segment], dt: float) -> dict
             if x is None:
                 x = np.zeros(model.n)
             q_next, dq = np.empty(model.n), np.empty(model.n)
-            ik_kernel.integrate(x, ik._lb, ik._ub, q, dt, 1.0 / dt, model.lower, model.upper, q_next, dq)
+            ik._integrate(x, ik._lb, ik._ub, q, q_next, dq)
             q = q_next
             t4 = time.perf_counter()
             qf = model._full(q).copy()

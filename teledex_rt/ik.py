@@ -107,6 +107,8 @@ class KinematicModel:
         self._sel_q = _as_slice(self.idx_q)
         self._sel_v = _as_slice(self.idx_v)
         self.n = len(idx_q)
+        whole = slice(0, self.n)
+        self._direct = model.nq == model.nv == self.n and self._sel_q == whole and self._sel_v == whole
         self.joint_names = tuple(spec.joints)
         q0 = pin.neutral(model)
         for jn, val in spec.locked.items():
@@ -121,6 +123,7 @@ class KinematicModel:
         self.base_frame = find_frame(model, spec.base_frame, "model.base_frame") if spec.base_frame else 0
         self.model = model
         self.data = model.createData()
+        self._oMf_ee = self.data.oMf[self.ee_frame]  # a reference into data: follows each FK
         # limits of the controlled joints
         lo = model.lowerPositionLimit[self.idx_q].copy()
         hi = model.upperPositionLimit[self.idx_q].copy()
@@ -178,10 +181,13 @@ class KinematicModel:
         return k
 
     def _kinematics(self, q: np.ndarray) -> EEKinematics:
-        qf = self._full(q)
+        # q as it is where the model has just the controlled joints (0.3 us less), unless it is
+        # not an array (Pinocchio refuses lists): else placed in the full configuration
+        direct = self._direct and type(q) is np.ndarray
+        qf = q if direct else self._full(q)
         Jf = pin.computeFrameJacobian(self.model, self.data, qf, self.ee_frame, pin.LOCAL_WORLD_ALIGNED)
-        M = self.data.oMf[self.ee_frame]
-        J = Jf[:, self._sel_v]
+        M = self._oMf_ee
+        J = Jf if direct else Jf[:, self._sel_v]
         if self._T_base_inv is not None:
             M = self._T_base_inv * M
             J = self._R_base_inv6 @ J
@@ -252,9 +258,16 @@ class FrameTask(Task):
 
     def set_target(self, position: np.ndarray, rotation: np.ndarray, twist: np.ndarray | None = None) -> None:
         """Target pose (base frame: position [m], rotation matrix) and feedforward twist [m/s, rad/s]."""
-        self._p = np.asarray(position, dtype=float).reshape(3)  # float64: what the compiled step takes
-        self._R = np.asarray(rotation, dtype=float).reshape(3, 3)
-        self._ff = self._zero6 if twist is None else np.asarray(twist, dtype=float).reshape(6)
+        # float64 (what the compiled step takes); reshaped only where needed (0.1 us each)
+        p = np.asarray(position, dtype=float)
+        self._p = p if p.shape == (3,) else p.reshape(3)
+        R = np.asarray(rotation, dtype=float)
+        self._R = R if R.shape == (3, 3) else R.reshape(3, 3)
+        if twist is None:
+            self._ff = self._zero6
+        else:
+            ff = np.asarray(twist, dtype=float)
+            self._ff = ff if ff.shape == (6,) else ff.reshape(6)
 
     _zero6 = _readonly(np.zeros(6))
 
@@ -553,18 +566,22 @@ class DiffIK:
             JointPositionLimit(model.lower, model.upper, model.acceleration),
         )
         n = model.n
-        self._inv_dt = 1.0 / dt
+        self._n = n
         self._zero3 = _readonly(np.zeros(3))
-        # the compiled assembly's constants, packed (see ik_kernel.assemble) ...
-        self._lim = _readonly(np.vstack([model.upper, model.lower, model.acceleration, model.velocity,
-                                         model.acceleration * dt]))
-        self._ws = _readonly(np.hstack([self.workspace._S, self.workspace._c[:, None]]))
-        # ... and its output (proxsuite copies what it is given); l, u, lb, ub are row views
+        # the compiled kernels' constants, packed (see ik_kernel.assemble) ...
+        self._const = ik_kernel.pack_constants(dt, model.upper, model.lower, model.acceleration, model.velocity,
+                                               np.hstack([self.workspace._S, self.workspace._c[:, None]]))
+        # ... and their output, one buffer (proxsuite copies what it is given). One set of
+        # inequality rows for proxsuite: the k workspace rows, then the joint box as identity
+        # rows (2.6 us a solve faster than proxsuite's own box argument here). H, g, C, lu and
+        # the row slices below are views of it.
         k = self.workspace.rows
-        self._H, self._g, self._C = np.zeros((n, n)), np.zeros(n), np.zeros((k, n))
-        self._lu, self._box_buf = np.zeros((2, k)), np.zeros((2, n))
-        self._l, self._u = self._lu
-        self._lb, self._ub = self._box_buf
+        self._out, self._H, self._g, self._C, self._lu = ik_kernel.pack_outputs(n, k + n)
+        self._C[k:] = np.eye(n)
+        self._l_all, self._u_all = self._lu
+        self._C_ws = self._C[:k]
+        self._l, self._u = self._lu[0, :k], self._lu[1, :k]
+        self._lb, self._ub = self._lu[0, k:], self._lu[1, k:]
         self._proxqp = proxqp
         self._SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
         self.reset()
@@ -585,16 +602,28 @@ class DiffIK:
 
     def reset(self) -> None:
         """Forget the warm start (a fresh solver): replays start identical."""
-        self._qp = self._proxqp.dense.QP(self.model.n, 0, self.workspace.rows, True)
+        self._qp = self._proxqp.dense.QP(self.model.n, 0, self.workspace.rows + self.model.n, False)
         s = self._qp.settings
-        # proxsuite's default 1e-5 can return the previous (warm) solution unchanged; 1e-8 saves
-        # an iteration (~4 us) but lands up to 5e-2 rad/s off daqp's exact solution on random
-        # panda states (1e-9: < 1e-6 there; the tests compare at 1e-5)
+        # Tolerances: proxsuite's default eps_abs 1e-5 can return the previous (warm) solution
+        # unchanged. 1e-9 absolute, plus 1e-12 relative (at weights of 1e6 the residuals stall
+        # near 1e-9 on an exact solution).
         s.eps_abs = 1e-9
-        s.eps_rel = 0.0
+        s.eps_rel = 1e-12
+        # The primal proximal step rho (default 1e-6): a warm-started iteration leaves a dual
+        # residual of about rho * |change of dq|, so at 1e-6 most ticks need a second iteration
+        # (~5 us) to reach eps_abs; at 1e-9 one does it, nearer the exact solution (H >= damping
+        # > 0 keeps the factorisation well posed). With so small a step the residuals alone can
+        # pass a wrong active set (every joint at its bound: 7e-3 rad/s off daqp on random
+        # states): the duality-gap test closes that, at no measurable cost.
+        s.default_rho = self.PROX_RHO
+        s.check_duality_gap = True
+        s.eps_duality_gap_abs = 1e-8
+        s.eps_duality_gap_rel = 1e-9
         s.max_iter = 200
         s.initial_guess = self._proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         s.verbose = False
+        # the results' info and x follow the solver's memory: fetched once (~0.3 us each)
+        self._info, self._x = self._qp.results.info, self._qp.results.x
         self._initialized = False
 
     def configuration(self, q: np.ndarray, dq: np.ndarray) -> Configuration:
@@ -640,28 +669,29 @@ class DiffIK:
 
     def _assemble(self, configuration: Configuration, tracking: bool) -> None:
         """The compiled QP assembly into the solver buffers."""
-        ee, ft, pt = configuration.ee, self.frame_task, self.posture_task
-        rot_err = pin.log3(ft.target_rotation.dot(ee.rotation.T)) if tracking else self._zero3  # .dot: 0.4 us less than @
+        self._assemble_at(configuration.q, configuration.dq, configuration.ee, tracking)
+
+    def _assemble_at(self, q: np.ndarray, dq: np.ndarray, ee: EEKinematics, tracking: bool) -> None:
+        # the tasks' fields read directly (same module): their properties cost ~50 ns each here
+        ft, pt = self.frame_task, self.posture_task
+        rot_err = pin.log3(ft._R.dot(ee.rotation.T)) if tracking else self._zero3  # .dot: 0.4 us less than @
         ik_kernel.assemble(
-            ee.jacobian, ee.position, rot_err, ft.target_position, ft.feedforward, ft.gain,
-            configuration.q, configuration.dq, tracking,
-            ft.weight, pt.weight, pt.gain, pt.home, self.damping,
-            self._lim, self._inv_dt, self.dt * self.hold_deceleration, self._ws, self.workspace.brake,
-            self._H, self._g, self._C, self._lu, self._box_buf)
+            ee.jacobian, ee.position, rot_err, ft._p, ft._ff, ft.gain, q, dq, tracking,
+            ft._weight, pt._weight, pt._gain, pt._home, self.damping,
+            self.dt * self.hold_deceleration, self.workspace.brake, self._const, self._out)
 
     def compiled_problem(self, configuration: Configuration, tracking: bool = True) -> QPProblem:
         """The QP the control path solves (compiled assembly; equal to :meth:`problem`), as copies."""
         self._assemble(configuration, tracking)
         l = self._l.copy()
         l[l <= -ik_kernel.BIG] = -np.inf
-        return QPProblem(self._H.copy(), self._g.copy(), self._C.copy(), l, self._u.copy(),
+        return QPProblem(self._H.copy(), self._g.copy(), self._C_ws.copy(), l, self._u.copy(),
                          self._lb.copy(), self._ub.copy())
 
     def step(self, q: np.ndarray, dq: np.ndarray, tracking: bool = True) -> IKResult:
         """One QP; the frame task's target must be set before. Never raises, never NaN."""
         t0 = time.perf_counter()
-        configuration = self.configuration(q, dq)
-        self._assemble(configuration, tracking)
+        self._assemble_at(q, dq, self.model.kinematics(q), tracking)
         lb, ub = self._lb, self._ub
         t1 = time.perf_counter()
         x = None
@@ -669,15 +699,15 @@ class DiffIK:
             # braking: the velocity nearest to rest in the (gentler) box, exact (0 once at rest),
             # unless it would push the EE through a wall: then the QP decides
             x = np.clip(0.0, lb, ub)
-            Cx = self._C @ x
+            Cx = self._C_ws @ x
             if (Cx > self._u).any() or (Cx < self._l).any():
                 x = None
         if x is None:
             x = self._solve()
         t2 = time.perf_counter()
         status = IKStatus.OK
-        q_next, dq_next = np.empty(self.model.n), np.empty(self.model.n)
-        if x is None or not self._integrate(x, lb, ub, q, q_next, dq_next):
+        q_next, dq_next = np.empty(self._n), np.empty(self._n)
+        if x is None or not ik_kernel.integrate(x, lb, ub, q, self.dt, self._const, q_next, dq_next):  # _integrate inline
             status = IKStatus.FALLBACK
             self.failures += 1
             # decelerate: the velocity nearest to rest within the box (acceleration limits included)
@@ -688,17 +718,17 @@ class DiffIK:
 
     def _integrate(self, x, lb, ub, q, q_next, dq_next) -> bool:
         """x clipped to [lb, ub], integrated for dt from q within the position limits (compiled)."""
-        m = self.model
-        return ik_kernel.integrate(x, lb, ub, q, self.dt, self._inv_dt, m.lower, m.upper, q_next, dq_next)
+        return ik_kernel.integrate(x, lb, ub, q, self.dt, self._const, q_next, dq_next)
 
     SLACK_WEIGHT = 1e6
+    PROX_RHO = 1e-9  #: proxsuite's primal proximal parameter for the hard QP (see reset)
 
     def _solve(self) -> np.ndarray | None:
         """Solve the assembled QP: hard workspace, else soft (joint limits always hard)."""
         x = self._solve_hard()
         if x is None:
             l = np.where(self._l <= -ik_kernel.BIG, -np.inf, self._l)
-            x = self._solve_soft(QPProblem(self._H, self._g, self._C, l, self._u, self._lb, self._ub))
+            x = self._solve_soft(QPProblem(self._H, self._g, self._C_ws, l, self._u, self._lb, self._ub))
             if x is not None:
                 self.soft_solves += 1
         return x
@@ -734,27 +764,29 @@ class DiffIK:
     def _solve_hard(self) -> np.ndarray | None:
         self.solves += 1
         qp = self._qp
-        H, g, C, l, u, lb, ub = self._H, self._g, self._C, self._l, self._u, self._lb, self._ub
+        H, g, C, l, u = self._H, self._g, self._C, self._l_all, self._u_all
         try:
             if not self._initialized:
-                qp.init(H, g, None, None, C, l, u, lb, ub)
+                qp.init(H, g, None, None, C, l, u)
+                self._info, self._x = qp.results.info, qp.results.x
                 self._initialized = True
             else:
-                qp.update(H, g, None, None, C, l, u, lb, ub, update_preconditioner=False)
+                qp.update(H, g, None, None, C, l, u)  # the preconditioner kept (0.2 us less than by keyword)
             qp.solve()
         except Exception as exc:  # noqa: BLE001 - never raise in the control path
             log.warning("proxsuite failed: %s", exc)
             self._initialized = False
             return None
-        info = qp.results.info
+        info = self._info
         if info.status != self._SOLVED:
             log.debug("proxsuite status %s after %d iterations", info.status, info.iter)
             self._initialized = False  # start cold next time
             return None
         # accept only an x that satisfies the hard constraints up to 1e-6: proxsuite's primal
-        # residual is the largest violation of C x and of the box, unscaled (the tests check it
-        # against the constraints); NaN fails the comparison, and integrate() refuses NaN in x
+        # residual is the largest violation of its rows (workspace and joint box), unscaled (the
+        # tests check it against the constraints); NaN fails the comparison, and integrate()
+        # refuses NaN in x
         if not info.pri_res <= 1e-6:
             log.debug("proxsuite: rejected x (primal residual %.3g)", info.pri_res)
             return None
-        return qp.results.x  # a view of the solver's memory: used before the next solve
+        return self._x  # a view of the solver's memory: used before the next solve

@@ -18,6 +18,7 @@ import logging
 import math
 
 import numba
+import numpy as np
 from numba import types
 
 log = logging.getLogger(__name__)
@@ -26,14 +27,36 @@ BIG = 1e20  #: "no bound" for proxsuite, which wants finite bounds
 
 # Explicit signatures: compiled once at import (or loaded from numba's cache), never in the
 # control loop. Inputs are read-only views of any layout (a writable or contiguous array
-# converts); outputs are the solver buffers, C-contiguous.
+# converts); outputs are the solver buffers, C-contiguous. Each argument costs ~70 ns to pass,
+# so the constants travel packed in one vector and the outputs in one buffer (see pack_*).
 _f8 = types.float64
 _IN1, _IN2 = types.Array(_f8, 1, "A", readonly=True), types.Array(_f8, 2, "A", readonly=True)
-_OUT1, _OUT2 = types.Array(_f8, 1, "C"), types.Array(_f8, 2, "C")
+_CONST = types.Array(_f8, 1, "C", readonly=True)
+_OUT1 = types.Array(_f8, 1, "C")
 _ASSEMBLE = types.void(_IN2, _IN1, _IN1, _IN1, _IN1, _f8, _IN1, _IN1, types.boolean,
-                        _IN1, _IN1, _f8, _IN1, _f8, _IN2, _f8, _f8, _IN2, _f8,
-                        _OUT2, _OUT1, _OUT2, _OUT2, _OUT2)
-_INTEGRATE = types.boolean(_IN1, _IN1, _IN1, _IN1, _f8, _f8, _IN1, _IN1, _OUT1, _OUT1)
+                        _IN1, _IN1, _f8, _IN1, _f8, _f8, _f8, _CONST, _OUT1)
+_INTEGRATE = types.boolean(_IN1, _IN1, _IN1, _IN1, _f8, _CONST, _OUT1, _OUT1)
+
+
+def pack_constants(dt: float, upper, lower, acceleration, velocity, walls) -> np.ndarray:
+    """The per-robot constants of :func:`assemble` and :func:`integrate`, one read-only vector.
+
+    Layout: [1 / dt [1/s], limits (5, n) rows upper, lower [rad], acceleration [rad/s^2],
+    velocity [rad/s], acceleration * dt [rad/s], walls (6 + k, 4) rows [s | c] (see assemble)].
+    """
+    lim = np.vstack([upper, lower, acceleration, velocity, np.asarray(acceleration) * dt])
+    out = np.concatenate([[1.0 / dt], lim.ravel(), np.asarray(walls, dtype=float).ravel()])
+    out.flags.writeable = False
+    return out
+
+
+def pack_outputs(n: int, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One buffer for :func:`assemble`'s output and its views H (n, n), g (n,), C (rows, n),
+    lu (2, rows), each C-contiguous (what proxsuite takes without a copy)."""
+    sizes = (n * n, n, rows * n, 2 * rows)
+    buf = np.zeros(sum(sizes))
+    H, g, C, lu = np.split(buf, np.cumsum(sizes)[:-1])
+    return buf, H.reshape(n, n), g, C.reshape(rows, n), lu.reshape(2, rows)
 
 
 def _compiled(signature):
@@ -50,9 +73,8 @@ def _compiled(signature):
 
 @_compiled(_ASSEMBLE)
 def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
-             w6, wp, posture_gain, home, damping, lim, inv_dt, hold_step, ws, brake,
-             H, g, C, lu, box):  # pragma: no cover - compiled (its Python source is tested through numba)
-    """Fill the QP ``min 1/2 x^T H x + g^T x, l <= C x <= u, lb <= x <= ub`` of one tick.
+             w6, wp, posture_gain, home, damping, hold_step, brake, const, out):  # pragma: no cover - compiled (its Python source is tested through numba)
+    """Fill the QP ``min 1/2 x^T H x + g^T x, l <= C x <= u`` of one tick.
 
     Args:
         J: (6, n) EE Jacobian, base frame [m/rad, rad/rad]. p: (3,) EE position [m].
@@ -61,23 +83,32 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
         tracking: False: H = I, g = 0 and the gentler box of ``hold_step`` (brake to rest).
         w6: (6,) frame-task weights. wp: (n,) posture weights. posture_gain: [1/s].
         home: (n,) posture target [rad]. damping: weight of || dq ||^2.
-        lim: (5, n) joint limits, rows upper, lower [rad], acceleration [rad/s^2], velocity
-            [rad/s], acceleration * dt [rad/s] (one argument: each costs ~75 ns to pass).
-        inv_dt: 1 / dt [1/s]. hold_step: dt * the braking deceleration's share of acc (the
-            velocity change per tick when braking is hold_step * acc [rad/s]).
-        ws: (6 + k, 4) rows [s | c]: distances to the walls d = s . p + c [m], in the order
-            max faces, k half-spaces (s = -unit normal), min faces.
+        hold_step: dt * the braking deceleration's share of acc (the velocity change per tick
+            when braking is hold_step * acc [rad/s]).
         brake: Cartesian braking deceleration [m/s^2].
-        H, g, C, lu, box: Output buffers (n, n), (n,), (3 + k, n), (2, 3 + k) rows l, u,
-            (2, n) rows lb, ub.
+        const: :func:`pack_constants`: 1 / dt, the joint limits, and the walls ws, (6 + k, 4)
+            rows [s | c]: distances to the walls d = s . p + c [m], in the order max faces,
+            k half-spaces (s = -unit normal), min faces.
+        out: :func:`pack_outputs` buffer of H (n, n), g (n,), C (3 + k + n, n), lu (2, 3 + k + n)
+            rows l, u: the workspace rows first (C's first 3 + k rows are written), then the
+            joint box on dq (lu's last n columns; C's last n rows, the identity, are left as
+            they are).
 
     Where a joint's box comes out empty (the state left the feasible set: started outside
     the limits, or a real robot lagging) the acceleration limit wins and the joint heads
     back as fast as allowed.
     """
     n = q.shape[0]
+    inv_dt, lim = const[0], const[1:1 + 5 * n].reshape((5, n))
     upper, lower, acc, vel, adt = lim[0], lim[1], lim[2], lim[3], lim[4]
-    l, u, lb, ub = lu[0], lu[1], box[0], box[1]
+    ws = const[1 + 5 * n:].reshape((-1, 4))
+    m = ws.shape[0] - 3  # workspace rows: 3 box axes + k half-spaces
+    rows = m + n
+    H = out[:n * n].reshape((n, n))
+    g = out[n * n:n * n + n]
+    C = out[n * n + n:n * n + n + rows * n].reshape((rows, n))
+    lu = out[n * n + n + rows * n:].reshape((2, rows))
+    l, u = lu[0], lu[1]
     # ---- cost: frame task (J^T W J, -J^T W e), posture (W, W gain (q - home)), damping I
     if tracking:
         e0 = gain * (target_p[0] - p[0]) + feedforward[0]
@@ -124,13 +155,12 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
             d = acc[i] * hold_step
             lo = min(max(lo, dq[i] - d), hi)
             hi = max(min(hi, dq[i] + d), lo)
-        lb[i] = lo
-        ub[i] = hi
+        l[m + i] = lo
+        u[m + i] = hi
     # ---- workspace: box faces and half-spaces on p + Jp dq dt, braking-rate bounds
-    m = ws.shape[0]
-    k = m - 6
+    k = m - 3
     two_brake = 2.0 * brake
-    for r in range(m):
+    for r in range(m + 3):
         d = max(ws[r, 0] * p[0] + ws[r, 1] * p[1] + ws[r, 2] * p[2] + ws[r, 3], 0.0)
         rate = min(math.sqrt(d * two_brake), d * inv_dt)
         if r < 3 + k:
@@ -147,12 +177,15 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
 
 
 @_compiled(_INTEGRATE)
-def integrate(x, lb, ub, q, dt, inv_dt, lower, upper, q_out, dq_out):  # pragma: no cover - compiled
-    """x clipped to its box, q_out = q + x dt within [lower, upper], dq_out = (q_out - q) / dt.
+def integrate(x, lb, ub, q, dt, const, q_out, dq_out):  # pragma: no cover - compiled
+    """x clipped to [lb, ub], q_out = q + x dt within the position limits of ``const``
+    (:func:`pack_constants`), dq_out = (q_out - q) / dt.
 
     Returns False when x has a non-finite entry (then nothing is written).
     """
     n = q.shape[0]
+    inv_dt, lim = const[0], const[1:1 + 5 * n].reshape((5, n))
+    upper, lower = lim[0], lim[1]
     for i in range(n):
         if not math.isfinite(x[i]):
             return False

@@ -91,6 +91,43 @@ def test_qp_matches_the_qpsolvers_reference_and_respects_every_limit(robot):
     assert compared >= 20
 
 
+@pytest.mark.parametrize("name", ["xarm7", "panda"])
+def test_heavy_weights_still_solve_exactly_without_falling_back(name):
+    """Weights at the top of their range (1e6, no posture, damping 1e-12): the solver's residuals
+    stall near 1e-9 on an exact solution there; the step must still accept it (no soft solve, no
+    deceleration) and match the qpsolvers reference in cost."""
+    import dataclasses
+
+    cfg = ControllerConfig.load(name)
+    cfg = dataclasses.replace(cfg, ik=dataclasses.replace(cfg.ik, position_weight=1e6, orientation_weight=1e6,
+                                                          posture_weight=0.0, damping=1e-12))
+    model = KinematicModel(cfg.model, cfg.limits)
+    ik = DiffIK(model, cfg, 1 / 500)
+    rng = np.random.default_rng(3)
+    compared = 0
+    for _ in range(40):
+        q = _random_q(model, rng)
+        while not ik.workspace.contains(model.fk(q)[0]):
+            q = _random_q(model, rng)
+        dq = rng.uniform(-0.1, 0.1, model.n) * model.velocity
+        ik.frame_task.set_target(*model.fk(_random_q(model, rng)))
+        prob = ik.problem(ik.configuration(q, dq))
+        ref = prob.solve_reference("daqp")
+        res = ik.step(q, dq)
+        if ref is None:
+            continue
+        assert res.status == IKStatus.OK
+        x, xr = res.dq, np.clip(ref, prob.lb, prob.ub)
+
+        def cost(v):
+            return 0.5 * v @ prob.H @ v + prob.g @ v
+
+        assert cost(x) <= cost(xr) + 1e-7 * max(1.0, abs(cost(xr)))  # H spans 1e-12..1e6: x itself is loose
+        compared += 1
+    assert compared >= 30
+    assert ik.soft_solves == 0 and ik.failures == 0
+
+
 def test_fallback_decelerates_and_never_returns_nan():
     cfg = ControllerConfig.load("xarm7")
     model = KinematicModel(cfg.model, cfg.limits)
@@ -191,6 +228,18 @@ def _assert_same_qp(a, b, what):
         x, y = getattr(a, name), getattr(b, name)
         assert x.shape == y.shape, (what, name)
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=f"{what}: {name}")
+
+
+def test_kinematics_takes_lists_and_integer_arrays_as_floats(robot):
+    """The same kinematics for a list, an integer array and floats (Pinocchio itself refuses lists)."""
+    cfg, model = robot
+    q = np.round(model.home).astype(int)
+    q = np.clip(q, np.ceil(model.lower), np.floor(model.upper)).astype(int)
+    want = model.kinematics(q.astype(float))
+    for given in (q, q.tolist()):
+        got = model._kinematics(given)
+        np.testing.assert_allclose(got.position, want.position, atol=1e-12)
+        np.testing.assert_allclose(got.jacobian, want.jacobian, atol=1e-12)
 
 
 def test_compiled_qp_equals_the_tasks_and_limits(robot):
@@ -303,7 +352,8 @@ def test_the_kernels_still_build_where_numba_has_nowhere_to_cache():
         "import numpy as np\n"
         "from teledex_rt import ik_kernel as k\n"
         "q = np.zeros(2); out = np.empty(2)\n"
-        "assert k.integrate(np.ones(2), -q - 1, q + 1, q, 0.5, 2.0, q - 1, q + 1, out, np.empty(2))\n"
+        "c = k.pack_constants(0.5, q + 1, q - 1, np.ones(2), np.ones(2), np.zeros((6, 4)))\n"
+        "assert k.integrate(np.ones(2), -q - 1, q + 1, q, 0.5, c, out, np.empty(2))\n"
         "print(out.tolist(), k.assemble.signatures != [])\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
