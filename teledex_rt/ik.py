@@ -92,15 +92,30 @@ class KinematicModel:
         model = load_pinocchio(path)
         self.path = path
         names = [model.names[i] for i in range(1, model.njoints)]
-        idx_q, idx_v = [], []
         for jn in spec.joints:
             if jn not in names:
                 raise ConfigError("model.joints", jn, f"a joint of {path}: {', '.join(names)}")
             j = model.joints[model.getJointId(jn)]
             if j.nq != 1 or j.nv != 1:
                 raise ConfigError("model.joints", jn, "a revolute or prismatic joint (1 DoF; continuous joints are not supported)")
-            idx_q.append(j.idx_q)
-            idx_v.append(j.idx_v)
+        q0 = pin.neutral(model)
+        for jn, val in spec.locked.items():
+            if jn not in names:
+                raise ConfigError(f"model.locked.{jn}", val, f"a joint of {path}: {', '.join(names)}")
+            q0[model.joints[model.getJointId(jn)].idx_q] = val
+        # the other joints fixed at their values in Pinocchio's reduced model: its configuration is
+        # then just the controlled joints (a panda's fingers: two joints less in every FK). Where
+        # Pinocchio cannot reduce a model (so100: a joint and a link share a name) the full one
+        # serves, the other joints held at their values in every call (_full).
+        others = [model.getJointId(nm) for nm in names if nm not in spec.joints]
+        if others:
+            try:
+                model = pin.buildReducedModel(model, others, q0)
+                q0 = pin.neutral(model)
+            except ValueError as exc:
+                log.debug("%s: no reduced model (%s); the full one with the others held", path, exc)
+        idx_q = [model.joints[model.getJointId(jn)].idx_q for jn in spec.joints]
+        idx_v = [model.joints[model.getJointId(jn)].idx_v for jn in spec.joints]
         self.idx_q = np.array(idx_q)
         self.idx_v = np.array(idx_v)
         # a slice where the joints are contiguous (the usual case): a view, no fancy-index copy
@@ -110,12 +125,7 @@ class KinematicModel:
         whole = slice(0, self.n)
         self._direct = model.nq == model.nv == self.n and self._sel_q == whole and self._sel_v == whole
         self.joint_names = tuple(spec.joints)
-        q0 = pin.neutral(model)
-        for jn, val in spec.locked.items():
-            if jn not in names:
-                raise ConfigError(f"model.locked.{jn}", val, f"a joint of {path}: {', '.join(names)}")
-            q0[model.joints[model.getJointId(jn)].idx_q] = val
-        self._q_full = q0
+        self._q_full = q0  # reused by _full
         ee_parent = find_frame(model, spec.ee_frame, "model.ee_frame")
         f = model.frames[ee_parent]
         placement = f.placement * pin.SE3(np.eye(3), np.asarray(spec.ee_offset, float))
