@@ -550,42 +550,6 @@ class IKResult(NamedTuple):
     compute_time: float
 
 
-class _WarmQP:
-    """One proxsuite dense QP on rows of DiffIK's buffers, warm-started by its last result.
-
-    ``x`` is a view of the solver's result (it follows its memory). ``fixed_C``:
-    C never changes after init (the identity rows of the joint box), so it is not re-sent.
-    """
-
-    __slots__ = ("qp", "C", "l", "u", "_C_update", "info", "x", "initialized")
-
-    def __init__(self, qp, C: np.ndarray, l: np.ndarray, u: np.ndarray, fixed_C: bool):
-        self.qp, self.C, self.l, self.u = qp, C, l, u
-        self._C_update = None if fixed_C else C
-        self.initialized = False
-        self._fetch()
-
-    def _fetch(self) -> None:
-        r = self.qp.results  # fetched once: ~0.3 us each
-        self.info, self.x = r.info, r.x
-
-    def solve(self, H: np.ndarray, g: np.ndarray) -> None:
-        """Update (init the first time) and solve, from the last result.
-
-        (A hand-over of the other solver's result at a switch saved ~2 iterations once per
-        wall approach: not worth proxsuite's ``solve(x, y, z)``, which also switches the
-        solver to ``WARM_START`` for good.)
-        """
-        qp = self.qp
-        if not self.initialized:
-            qp.init(H, g, None, None, self.C, self.l, self.u)
-            self._fetch()
-            self.initialized = True
-        else:
-            qp.update(H, g, None, None, self._C_update, self.l, self.u)  # the preconditioner kept
-        qp.solve()
-
-
 class DiffIK:
     """The differential-IK QP for one robot (validated once; the step never raises).
 
@@ -647,18 +611,9 @@ class DiffIK:
         self.solves = 0
 
     def reset(self) -> None:
-        """Forget the warm starts (fresh solvers): replays start identical."""
-        n, k = self._n, self.workspace.rows
-        # two solvers on the same buffers: all rows (workspace + joint box), and the joint box
-        # alone for the ticks where it implies the workspace rows (the usual case away from the
-        # walls; 3 rows less: ~1 us a solve). The box rows are the identity: never re-sent.
-        self._qp_all = _WarmQP(self._new_qp(k + n), self._C, self._l_all, self._u_all, fixed_C=False)
-        self._qp_box = _WarmQP(self._new_qp(n), self._C[k:], self._lb, self._ub, fixed_C=True)
-        self._last_qp: _WarmQP | None = None  # the one that solved last (for iterations)
-
-    def _new_qp(self, rows: int):
-        qp = self._proxqp.dense.QP(self._n, 0, rows, False)
-        s = qp.settings
+        """Forget the warm start (a fresh solver): replays start identical."""
+        self._qp = self._proxqp.dense.QP(self.model.n, 0, self.workspace.rows + self.model.n, False)
+        s = self._qp.settings
         # Tolerances: proxsuite's default eps_abs 1e-5 can return the previous (warm) solution
         # unchanged. 1e-9 absolute, plus 1e-12 relative (at weights of 1e6 the residuals stall
         # near 1e-9 on an exact solution).
@@ -677,7 +632,9 @@ class DiffIK:
         s.max_iter = 200
         s.initial_guess = self._proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         s.verbose = False
-        return qp
+        # the results' info and x follow the solver's memory: fetched once (~0.3 us each)
+        self._info, self._x = self._qp.results.info, self._qp.results.x
+        self._initialized = False
 
     def configuration(self, q: np.ndarray, dq: np.ndarray) -> Configuration:
         return Configuration(q, dq, self.model.kinematics(q))
@@ -720,16 +677,15 @@ class DiffIK:
         ws = self.workspace.compute_qp_inequalities(configuration, self.dt)
         return QPProblem(H, g, ws.G, ws.lower, ws.upper, lb, ub)
 
-    def _assemble(self, configuration: Configuration, tracking: bool) -> bool:
-        """The compiled QP assembly into the solver buffers; True: the joint box implies the
-        workspace rows (see ik_kernel.assemble)."""
-        return self._assemble_at(configuration.q, configuration.dq, configuration.ee, tracking)
+    def _assemble(self, configuration: Configuration, tracking: bool) -> None:
+        """The compiled QP assembly into the solver buffers."""
+        self._assemble_at(configuration.q, configuration.dq, configuration.ee, tracking)
 
-    def _assemble_at(self, q: np.ndarray, dq: np.ndarray, ee: EEKinematics, tracking: bool) -> bool:
+    def _assemble_at(self, q: np.ndarray, dq: np.ndarray, ee: EEKinematics, tracking: bool) -> None:
         # the tasks' fields read directly (same module): their properties cost ~50 ns each here
         ft, pt = self.frame_task, self.posture_task
         rot_err = pin.log3(ft._R.dot(ee.rotation.T)) if tracking else self._zero3  # .dot: 0.4 us less than @
-        return ik_kernel.assemble(
+        ik_kernel.assemble(
             ee.jacobian, ee.position, rot_err, ft._p, ft._ff, ft.gain, q, dq, tracking,
             ft._weight, pt._weight, pt._gain, pt._home, self.damping,
             self.dt * self.hold_deceleration, self.workspace.brake, self._const, self._out)
@@ -745,7 +701,7 @@ class DiffIK:
     def step(self, q: np.ndarray, dq: np.ndarray, tracking: bool = True) -> IKResult:
         """One QP; the frame task's target must be set before. Never raises, never NaN."""
         t0 = time.perf_counter()
-        box_implies_walls = self._assemble_at(q, dq, self.model.kinematics(q), tracking)
+        self._assemble_at(q, dq, self.model.kinematics(q), tracking)
         lb, ub = self._lb, self._ub
         t1 = time.perf_counter()
         x = None
@@ -757,7 +713,7 @@ class DiffIK:
             if (Cx > self._u).any() or (Cx < self._l).any():
                 x = None
         if x is None:
-            x = self._solve(box_implies_walls)
+            x = self._solve()
         t2 = time.perf_counter()
         status = IKStatus.OK
         q_next, dq_next = np.empty(self._n), np.empty(self._n)
@@ -777,9 +733,9 @@ class DiffIK:
     SLACK_WEIGHT = 1e6
     PROX_RHO = 1e-9  #: proxsuite's primal proximal parameter for the hard QP (see reset)
 
-    def _solve(self, box_implies_walls: bool = False) -> np.ndarray | None:
+    def _solve(self) -> np.ndarray | None:
         """Solve the assembled QP: hard workspace, else soft (joint limits always hard)."""
-        x = self._solve_hard(box_implies_walls)
+        x = self._solve_hard()
         if x is None:
             l = np.where(self._l <= -ik_kernel.BIG, -np.inf, self._l)
             x = self._solve_soft(QPProblem(self._H, self._g, self._C_ws, l, self._u, self._lb, self._ub))
@@ -815,20 +771,26 @@ class DiffIK:
             return None
         return x.copy()
 
-    def _solve_hard(self, box_implies_walls: bool) -> np.ndarray | None:
+    def _solve_hard(self) -> np.ndarray | None:
         self.solves += 1
-        w = self._qp_box if box_implies_walls else self._qp_all
-        self._last_qp = None
+        qp = self._qp
+        H, g, C, l, u = self._H, self._g, self._C, self._l_all, self._u_all
         try:
-            w.solve(self._H, self._g)  # each solver from its own last result
+            if not self._initialized:
+                qp.init(H, g, None, None, C, l, u)
+                self._info, self._x = qp.results.info, qp.results.x
+                self._initialized = True
+            else:
+                qp.update(H, g, None, None, C, l, u)  # the preconditioner kept (0.2 us less than by keyword)
+            qp.solve()
         except Exception as exc:  # noqa: BLE001 - never raise in the control path
             log.warning("proxsuite failed: %s", exc)
-            w.initialized = False
+            self._initialized = False
             return None
-        info = w.info
+        info = self._info
         if info.status != self._SOLVED:
             log.debug("proxsuite status %s after %d iterations", info.status, info.iter)
-            w.initialized = False  # start cold next time
+            self._initialized = False  # start cold next time
             return None
         # accept only an x that satisfies the hard constraints up to 1e-6: proxsuite's primal
         # residual is the largest violation of its rows (workspace and joint box), unscaled (the
@@ -837,10 +799,4 @@ class DiffIK:
         if not info.pri_res <= 1e-6:
             log.debug("proxsuite: rejected x (primal residual %.3g)", info.pri_res)
             return None
-        self._last_qp = w
-        return w.x  # a view of the solver's memory: used before the next solve
-
-    @property
-    def iterations(self) -> int:
-        """proxsuite iterations of the last hard solve (-1: it failed or none yet)."""
-        return -1 if self._last_qp is None else int(self._last_qp.info.iter)
+        return self._x  # a view of the solver's memory: used before the next solve

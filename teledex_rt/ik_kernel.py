@@ -33,7 +33,7 @@ _f8 = types.float64
 _IN1, _IN2 = types.Array(_f8, 1, "A", readonly=True), types.Array(_f8, 2, "A", readonly=True)
 _CONST = types.Array(_f8, 1, "C", readonly=True)
 _OUT1 = types.Array(_f8, 1, "C")
-_ASSEMBLE = types.boolean(_IN2, _IN1, _IN1, _IN1, _IN1, _f8, _IN1, _IN1, types.boolean,
+_ASSEMBLE = types.void(_IN2, _IN1, _IN1, _IN1, _IN1, _f8, _IN1, _IN1, types.boolean,
                         _IN1, _IN1, _f8, _IN1, _f8, _f8, _f8, _CONST, _OUT1)
 _INTEGRATE = types.boolean(_IN1, _IN1, _IN1, _IN1, _f8, _CONST, _OUT1, _OUT1)
 
@@ -97,11 +97,6 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
     Where a joint's box comes out empty (the state left the feasible set: started outside
     the limits, or a real robot lagging) the acceleration limit wins and the joint heads
     back as fast as allowed.
-
-    Returns:
-        True when the joint box alone keeps every workspace row satisfied (each row's extremes
-        over the box lie within its bounds): the rows are then redundant and the QP without
-        them has the same feasible set, hence the same solution.
     """
     n = q.shape[0]
     inv_dt, lim = const[0], const[1:1 + 5 * n].reshape((5, n))
@@ -179,21 +174,6 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
         l[3 + h] = -BIG
         for j in range(n):
             C[3 + h, j] = -(ws[3 + h, 0] * J[0, j] + ws[3 + h, 1] * J[1, j] + ws[3 + h, 2] * J[2, j])
-    # ---- the workspace rows' range over the joint box: are they implied by it?
-    for r in range(m):
-        hi = 0.0
-        lo = 0.0
-        for j in range(n):
-            c = C[r, j]
-            if c >= 0.0:
-                hi += c * u[m + j]
-                lo += c * l[m + j]
-            else:
-                hi += c * l[m + j]
-                lo += c * u[m + j]
-        if not (hi <= u[r] and lo >= l[r]):  # NaN: not implied
-            return False
-    return True
 
 
 @_compiled(_INTEGRATE)

@@ -267,46 +267,6 @@ def test_compiled_qp_equals_the_tasks_and_limits(robot):
                 assert (fast.lb <= fast.ub).all()
 
 
-def test_wall_rows_are_left_out_only_where_the_joint_box_implies_them(robot):
-    """Away from the walls the joint box alone keeps the EE inside, and the step solves without
-    the wall rows; the kernel says so only when it is true, and either way the step is the
-    full QP's solution (qpsolvers reference)."""
-    cfg, model = robot
-    ik = DiffIK(model, cfg, 1 / 500)
-    rng = np.random.default_rng(21)
-    seen = {True: 0, False: 0}
-    lo_ws, hi_ws = np.asarray(cfg.workspace.min), np.asarray(cfg.workspace.max)
-    for i in range(120):
-        q = _random_q(model, rng)
-        while not ik.workspace.contains(model.fk(q)[0]):
-            q = _random_q(model, rng)
-        dq = rng.uniform(-1.0, 1.0, model.n) * model.velocity * rng.choice([0.02, 0.3])
-        if i % 2:  # heading for the nearest wall at up to 1 m/s
-            pe = model.fk(q)[0]
-            d = np.concatenate([hi_ws - pe, pe - lo_ws])
-            axis = int(np.argmin(d))
-            v = np.zeros(3)
-            v[axis % 3] = rng.uniform(0.2, 1.0) * (1 if axis < 3 else -1)
-            dq = np.clip(np.linalg.pinv(model.kinematics(q).jacobian[:3]) @ v, -model.velocity, model.velocity)
-        ik.frame_task.set_target(*model.fk(_random_q(model, rng)))
-        c = ik.configuration(q, dq)
-        implied = ik._assemble(c, True)
-        p = ik.compiled_problem(c)
-        # the rows' extremes over the box, each row on its own
-        hi = np.where(p.C > 0, p.C * p.ub, p.C * p.lb).sum(axis=1)
-        lo = np.where(p.C > 0, p.C * p.lb, p.C * p.ub).sum(axis=1)
-        assert implied == bool((hi <= p.u).all() and (lo >= p.l).all()), i
-        if implied:  # then no velocity in the box crosses a wall
-            x = rng.uniform(p.lb, p.ub, (200, model.n))
-            assert ((x @ p.C.T <= p.u + 1e-12) & (x @ p.C.T >= p.l - 1e-12)).all()
-        seen[implied] += 1
-        ref = ik.problem(c).solve_reference("daqp")
-        res = ik.step(q, dq)
-        if ref is not None and res.status == IKStatus.OK:
-            np.testing.assert_allclose(res.dq, np.clip(ref, p.lb, p.ub), atol=1e-5)
-    assert seen[True] >= 10 and seen[False] >= 10, seen
-
-
 def test_compiled_qp_follows_weights_gains_and_posture_changes():
     cfg = ControllerConfig.load("xarm7")
     model = KinematicModel(cfg.model, cfg.limits)
