@@ -213,14 +213,19 @@ def test_disconnect_holds_and_a_new_connection_needs_a_new_press():
     assert pipe.counters.engagements == 1
 
 
-def test_replay_is_bit_identical():
+@pytest.mark.parametrize("robot", ["xarm7", "panda"])
+def test_replay_is_bit_identical(robot):
+    """Three replays, each after a different heap history: a solver whose last bits depend on
+    where its memory lies shows here (panda's replay did, with a second QP object)."""
     from teledex_rt.link import read_trace
     from teledex_rt.link.synth import bundled_trace
 
     items = list(read_trace(bundled_trace(), events=True))
-    a = [k.to_json() for k in replay(items, pipeline("xarm7"))]
-    b = [k.to_json() for k in replay(items, pipeline("xarm7"))]
-    assert a == b and len(a) > 5000
+    runs, keep = [], []
+    for k in range(3):
+        keep.append([np.empty(5 + 3 * k + i) for i in range(7 * k)])  # move the allocator along
+        runs.append([t.to_json() for t in replay(items, pipeline(robot))])
+    assert runs[0] == runs[1] == runs[2] and len(runs[0]) > 5000
 
 
 def test_dexterous_mode_drives_fingers_within_their_limits_from_real_landmarks():
