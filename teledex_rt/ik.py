@@ -632,8 +632,6 @@ class DiffIK:
         s.max_iter = 200
         s.initial_guess = self._proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         s.verbose = False
-        # the results' info and x follow the solver's memory: fetched once (~0.3 us each)
-        self._info, self._x = self._qp.results.info, self._qp.results.x
         self._initialized = False
 
     def configuration(self, q: np.ndarray, dq: np.ndarray) -> Configuration:
@@ -778,6 +776,7 @@ class DiffIK:
         try:
             if not self._initialized:
                 qp.init(H, g, None, None, C, l, u)
+                # the results' info and x follow the solver's memory: fetched once (~0.3 us each)
                 self._info, self._x = qp.results.info, qp.results.x
                 self._initialized = True
             else:
