@@ -1,6 +1,6 @@
 """Hand retargeting: teledex-rt's constrained retargeter against dex-retargeting, same hand, same vectors.
 
-Input: the two real sequences of ``../shared/data`` (one video of a human right hand, 621 frames at
+Input: the two real sequences of ``teledex_rt/data`` (one video of a human right hand, 621 frames at
 30 fps): ``human_hand_world_landmarks.npy`` (raw MediaPipe world landmarks, camera axes: converted to
 the MANO wrist frame by ``teledex_rt.hand.landmarks_to_wrist``, inside our timed call) and
 ``human_joint_right.npy`` (already in the wrist frame).
@@ -49,8 +49,6 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-SHARED_DATA = ROOT.parent / "shared" / "data"
 SEQUENCES = (("world landmarks (camera axes)", "human_hand_world_landmarks.npy", "world"),
              ("wrist frame (published)", "human_joint_right.npy", "wrist"))
 HAND = "allegro_right"
@@ -192,6 +190,7 @@ def time_dex(dex: DexRunner, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # ----------------------------------------------------------------------------- the suite
 def bench(quick: bool = False) -> dict:
     from teledex_rt.hand import HandConfig, Retargeter, calibrate_scaling
+    from teledex_rt.paths import data_file
 
     logging.getLogger("teledex_rt").setLevel(logging.ERROR)  # "velocity above the URDF's" of the unlimited variant
     cfg = HandConfig.load(HAND)
@@ -202,7 +201,7 @@ def bench(quick: bool = False) -> dict:
     free = Retargeter(free_cfg)
     seqs = []
     for label, fname, frame in SEQUENCES:
-        seq = np.load(SHARED_DATA / fname)
+        seq = np.load(data_file(fname))
         H = np.array([shipped.to_wrist(p, frame) for p in seq])
         seqs.append((label, fname, frame, seq, H))
     cal = calibrate_scaling(shipped, seqs[0][3][: int(2 * cfg.input.rate)], frame="world")

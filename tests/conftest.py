@@ -11,10 +11,12 @@ import pytest
 
 from teledex_rt.link import LinkConfig, LinkServer
 from teledex_rt.link.phone import ScriptedPhone, app_frame
+from teledex_rt.paths import data_file, hand_sequence
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-SHARED_DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data")
+#: The real hand recordings the package ships (teledex_rt/data): nothing outside the repo is read.
+DATA = str(data_file(""))
 
 
 def free_port() -> int:
@@ -70,7 +72,7 @@ def make_phone():
 
 @pytest.fixture(scope="session")
 def hand_world() -> np.ndarray:
-    return np.load(os.path.join(SHARED_DATA, "human_hand_world_landmarks.npy"))
+    return hand_sequence("world")
 
 
 def rot_z(a: float) -> np.ndarray:

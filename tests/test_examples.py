@@ -98,10 +98,10 @@ def test_replay_writes_byte_identical_ticks(tmp_path):
 def test_retarget_and_hand_demo_from_the_command_line(tmp_path):
     import numpy as np
 
-    from conftest import SHARED_DATA
+    from conftest import DATA
 
     out = tmp_path / "q.npy"
-    r = _cli("retarget", os.path.join(SHARED_DATA, "human_hand_world_landmarks.npy"), "--hand", "allegro_right",
+    r = _cli("retarget", os.path.join(DATA, "human_hand_world_landmarks.npy"), "--hand", "allegro_right",
              "--out", str(out))
     assert r.returncode == 0, r.stderr
     q = np.load(out)

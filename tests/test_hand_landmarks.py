@@ -1,17 +1,17 @@
-"""Landmarks -> MANO wrist frame, on the real recorded hand (../shared/data)."""
+"""Landmarks -> MANO wrist frame, on the real recorded hand (teledex_rt/data)."""
 
 import os
 
 import numpy as np
 import pytest
 
-from conftest import SHARED_DATA
+from conftest import DATA
 from teledex_rt.hand import LandmarkError, landmarks_to_wrist, landmarks_to_wrist_sequence, wrist_frame
 
 
 @pytest.fixture(scope="module")
 def published() -> np.ndarray:
-    return np.load(os.path.join(SHARED_DATA, "human_joint_right.npy"))
+    return np.load(os.path.join(DATA, "human_joint_right.npy"))
 
 
 def _random_rotation(rng) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The retargeter on the real recorded hand (both files of ../shared/data): limits, smoothness, pinch, safety."""
+"""The retargeter on the real recorded hand (both files of teledex_rt/data): limits, smoothness, pinch, safety."""
 
 import dataclasses
 import os
@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from conftest import SHARED_DATA
+from conftest import DATA
 from teledex_rt.hand import Retargeter, RetargetStatus, calibrate_scaling, robot_reach
 from teledex_rt.hand.cli import main as cli_main
 from teledex_rt.link import Sample
@@ -24,7 +24,7 @@ def runs(rt):
     """Both real sequences through the shipped retargeter: (landmarks, frame, results, wrist landmarks)."""
     out = {}
     for fname, frame in SEQUENCES:
-        seq = np.load(os.path.join(SHARED_DATA, fname))
+        seq = np.load(os.path.join(DATA, fname))
         rt.reset()
         res = [rt.step(p, frame=frame) for p in seq]
         out[frame] = (seq, res, np.array([rt.to_wrist(p, frame) for p in seq]))
@@ -192,7 +192,7 @@ def test_left_hand_mirrors_the_right(rt, hand_world):
 
 def test_cli_writes_the_joints(tmp_path, capsys):
     out = tmp_path / "q.npy"
-    rc = cli_main(["retarget", os.path.join(SHARED_DATA, "human_joint_right.npy"), "--hand", "allegro_right",
+    rc = cli_main(["retarget", os.path.join(DATA, "human_joint_right.npy"), "--hand", "allegro_right",
                    "--out", str(out)])
     assert rc == 0
     Q = np.load(out)

@@ -1,6 +1,7 @@
 """`pip install teledex-rt` (a wheel, no checkout) runs the embedded demo and finds every resource."""
 
 import os
+import site
 import subprocess
 import sys
 import zipfile
@@ -31,13 +32,27 @@ def test_the_wheel_carries_every_subpackage_and_resource(wheel):
         assert files
         for f in files:
             assert f"teledex_rt/{folder}/{f.name}" in names
-    assert "teledex_rt/data/demo_trace.jsonl" in names
+    for data in ("demo_trace.jsonl", "human_hand_world_landmarks.npy", "human_joint_right.npy"):
+        assert f"teledex_rt/data/{data}" in names  # the demo's trace, the hand bench's and tests' recordings
+
+
+def venv_seeing_these_dependencies(venv: Path) -> Path:
+    """A fresh venv whose own site-packages comes first and that also sees this interpreter's installed
+    dependencies (so the test needs no network). ``--system-site-packages`` would not do: run from inside
+    a venv it exposes the *base* interpreter's packages, not this venv's. Returns its python."""
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    py = venv / "bin" / "python"
+    inner = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                           check=True, capture_output=True, text=True, timeout=60).stdout.strip()
+    outer = [p for p in (*site.getsitepackages(), site.getusersitepackages()) if os.path.isdir(p)]
+    # addsitedir (not a bare path line) so the outer folders' own .pth files (cmeel's for Pinocchio) run
+    Path(inner, "zz_outer_site.pth").write_text("".join(f"import site; site.addsitedir({p!r})\n" for p in outer))
+    return py
 
 
 def test_an_installed_wheel_runs_the_demo_outside_the_checkout(wheel, tmp_path):
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True, timeout=120)
-    py = venv / "bin" / "python"
+    py = venv_seeing_these_dependencies(venv)
     subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)], check=True, timeout=300,
                    capture_output=True)
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL") or "egl"}

@@ -31,9 +31,10 @@ def _rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
 
 def bundled_hand() -> np.ndarray:
     """Real MediaPipe world landmarks (N x 21 x 3 [m]) of a human right hand, shipped
-    with the package (every other frame of a 30 fps video from dex-retargeting, MIT)."""
-    with resources.files("teledex_rt").joinpath("data/hand_world_landmarks.npy").open("rb") as f:
-        return np.load(f)
+    with the package: every other frame (15 fps) of :func:`teledex_rt.data.hand_sequence` ``"world"``."""
+    from ..paths import hand_sequence
+
+    return hand_sequence("world")[::2]
 
 
 @dataclass(frozen=True)
