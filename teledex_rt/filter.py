@@ -1,17 +1,25 @@
 """The pose filter of the arm pipeline: phone pose samples in, smoothed target pose out.
 
 Phone pose samples arrive at about 60 Hz at irregular times. :class:`PoseFilter`
-smooths them with two Kalman filters (``filterpy``), both constant-velocity
-models with the process noise of a continuous white acceleration, so that a
-variable sample interval ``dt`` is handled exactly:
+runs two Kalman filters (``filterpy``'s ``predict``/``update``), one for the
+position and one for the orientation, each the same model on the three axes
+(so the three share one covariance: one recursion serves all three):
 
-- position: state ``[p (3) [m], v (3) [m/s]]``, measurement ``p``;
-- orientation: an error-state filter. A reference rotation ``R_hat`` is kept;
-  the state is ``[theta (3) [rad], omega (3) [rad/s]]``, the body-frame angle
-  error and angular velocity. Each step predicts ``theta = omega * dt``, folds
-  it into ``R_hat`` (``R_hat = R_hat @ exp(theta)``, ``theta = 0``), measures
-  ``z = log(R_hat^T R_meas)``, updates, and folds the corrected ``theta`` into
-  ``R_hat`` again. Rotation matrices are never averaged.
+- the voluntary motion: constant acceleration ``[x, v, a]`` driven by
+  continuous white jerk, so that a variable sample interval ``dt`` is handled
+  exactly;
+- the tremor (``tremor_noise > 0``): two damped oscillators over the tremor
+  band (7-12 Hz), whose sum adds to the measurement. It is estimated beside the
+  voluntary motion and left out of every output: the hand's tremor is removed
+  without the delay a low-pass filter of the same strength would add.
+
+Position: state ``x = p [m]``, measurement ``p``. Orientation: an error-state
+filter. A reference rotation ``R_hat`` is kept; ``x`` is the body-frame angle
+error ``theta [rad]`` (with ``omega [rad/s]``, ``alpha [rad/s^2]``). Each step
+predicts, folds the predicted ``theta`` into ``R_hat`` (``R_hat = R_hat @
+exp(theta)``, ``theta = 0``), measures ``z = log(R_hat^T R_meas)``, updates,
+and folds the corrected ``theta`` into ``R_hat`` again. Rotation matrices are
+never averaged.
 
 Gating: a sample whose innovation is larger than the gate (absolute size in
 metres / radians, or the chi-square test on the normalised innovation) is
@@ -22,7 +30,7 @@ filter restarts at the new place, so the caller re-anchors its mapping instead
 of letting the robot follow the jump.
 
 Dropouts: across a gap up to ``prediction.max_gap`` the pose is predicted from
-the velocities, beyond it held. After a gap longer than
+the velocities and accelerations, beyond it held. After a gap longer than
 ``prediction.restart_after`` the velocities are meaningless and the operator
 may have moved anywhere (or ARKit relocalised while tracking was lost): the next
 sample restarts the filter and is reported as :attr:`FilterStatus.INIT`, the
@@ -47,7 +55,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
+from filterpy.kalman import predict as kf_predict
+from filterpy.kalman import update as kf_update
 
 from .errors import ConfigError
 from .paths import resource_dir
@@ -169,22 +178,33 @@ class FilterConfig:
 
     Every field is validated at construction (:class:`~teledex_rt.errors.ConfigError`
     naming the TOML field, e.g. ``"position.measurement_noise"``, and its range).
-    The TOML file has the sections ``[position]``, ``[orientation]``, ``[gate]`` and
-    ``[prediction]``; a key left out takes the default below (the ``default`` preset).
+    The TOML file has the sections ``[position]``, ``[orientation]``, ``[tremor]``, ``[gate]``
+    and ``[prediction]``; a key left out takes the default below (the ``default`` preset).
 
     Attributes:
         position_measurement_noise: ``position.measurement_noise`` [m], in [1e-6, 0.1]:
             standard deviation of the phone's position noise (tracking noise and tremor)
             per axis. Larger: smoother, more lag.
-        position_process_noise: ``position.process_noise`` [m/s^2/sqrt(Hz)], in [1e-3, 1000]:
-            density of the white acceleration driving the constant-velocity model (the
-            velocity's standard deviation grows by ``process_noise * sqrt(t)`` m/s over
-            ``t`` s; a density, not a per-sample value, so irregular sample times are
-            handled exactly). Larger: follows faster, smooths less.
+        position_process_noise: ``position.process_noise`` [m/s^3/sqrt(Hz)], in [1e-3, 1000]:
+            density of the white jerk driving the constant-acceleration model (the
+            acceleration's standard deviation grows by ``process_noise * sqrt(t)`` m/s^2
+            over ``t`` s; a density, not a per-sample value, so irregular sample times are
+            handled exactly). Larger: follows changes of the motion faster, smooths less.
         orientation_measurement_noise: ``orientation.measurement_noise`` [rad], in [1e-6, 0.5]:
             standard deviation of the phone's orientation noise per axis.
-        orientation_process_noise: ``orientation.process_noise`` [rad/s^2/sqrt(Hz)], in
-            [1e-3, 1000]: density of the white angular acceleration.
+        orientation_process_noise: ``orientation.process_noise`` [rad/s^3/sqrt(Hz)], in
+            [1e-3, 1000]: density of the white angular jerk.
+        position_tremor_noise: ``position.tremor_noise`` [m/sqrt(s)], in [0, 10]: density of the
+            white noise driving the position's tremor model, two damped oscillators that cover
+            ``[tremor.low, tremor.high]`` (each at a quarter of the band from one end, with a
+            half-power width of half the band). The tremor is estimated beside the voluntary
+            motion and left out of the output, so it is removed without delaying the motion
+            below the band. 0: no tremor model (constant velocity alone). Larger: more of what
+            moves in the band is taken as tremor.
+        orientation_tremor_noise: ``orientation.tremor_noise`` [rad/sqrt(s)], in [0, 100]: the
+            same for the orientation.
+        tremor_low, tremor_high: ``tremor.low``, ``tremor.high`` [Hz], in [1, 25], low < high:
+            the tremor band (physiological hand tremor: 7-12 Hz).
         gate_position: ``gate.position`` [m], in [1e-3, 10]: largest position innovation
             (measurement minus prediction) accepted; larger is GATED.
         gate_rotation: ``gate.rotation`` [rad], in [1e-3, pi]: largest rotation innovation
@@ -192,9 +212,8 @@ class FilterConfig:
         gate_mahalanobis: ``gate.mahalanobis`` [1], in [1, 1e6]: chi-square threshold on the
             squared normalised innovation ``y^T S^-1 y`` (3 degrees of freedom), tested
             for position and for orientation; larger is GATED. Far above the textbook 16.3
-            (p = 0.001): the process noise is set low for smoothing, not as the true motion
-            statistics, so fast real motion gives large values (default preset: up to ~600
-            for a 0.3 m reach in 0.25 s, while a 3 cm step of a still phone gives ~1100).
+            (p = 0.001): the process noise is a smoothing setting, not the true motion
+            statistics, so fast real motion gives large values.
         gate_confirm: ``gate.confirm`` [samples], an integer in [1, 60]: that many
             consecutive gated samples that agree with each other (each within
             ``gate.position`` / ``gate.rotation`` of the previous one) confirm a real
@@ -212,14 +231,18 @@ class FilterConfig:
             (0, 100]: the estimated angular velocity is clamped to this norm.
     """
 
-    position_measurement_noise: float = _f("position.measurement_noise", 0.0005, 1e-6, 0.1, "m")
-    position_process_noise: float = _f("position.process_noise", 0.15, 1e-3, 1000.0, "m/s^2/sqrt(Hz)")
-    orientation_measurement_noise: float = _f("orientation.measurement_noise", 0.002, 1e-6, 0.5, "rad")
-    orientation_process_noise: float = _f("orientation.process_noise", 1.5, 1e-3, 1000.0, "rad/s^2/sqrt(Hz)")
+    position_measurement_noise: float = _f("position.measurement_noise", 0.0003, 1e-6, 0.1, "m")
+    position_process_noise: float = _f("position.process_noise", 5.0, 1e-3, 1000.0, "m/s^3/sqrt(Hz)")
+    orientation_measurement_noise: float = _f("orientation.measurement_noise", 0.0009, 1e-6, 0.5, "rad")
+    orientation_process_noise: float = _f("orientation.process_noise", 21.5, 1e-3, 1000.0, "rad/s^3/sqrt(Hz)")
     gate_position: float = _f("gate.position", 0.08, 1e-3, 10.0, "m")
     gate_rotation: float = _f("gate.rotation", 0.5, 1e-3, math.pi, "rad")
-    gate_mahalanobis: float = _f("gate.mahalanobis", 1000.0, 1.0, 1e6, "")
+    gate_mahalanobis: float = _f("gate.mahalanobis", 500.0, 1.0, 1e6, "")
     gate_confirm: int = _f("gate.confirm", 3, 1, 60, "samples", integer=True)
+    position_tremor_noise: float = _f("position.tremor_noise", 0.004, 0.0, 10.0, "m/sqrt(s)")
+    orientation_tremor_noise: float = _f("orientation.tremor_noise", 0.028, 0.0, 100.0, "rad/sqrt(s)")
+    tremor_low: float = _f("tremor.low", 7.0, 1.0, 25.0, "Hz")
+    tremor_high: float = _f("tremor.high", 12.0, 1.0, 25.0, "Hz")
     prediction_max_gap: float = _f("prediction.max_gap", 0.1, 0.0, 1.0, "s")
     prediction_restart_after: float = _f("prediction.restart_after", 0.3, 0.01, 60.0, "s")
     prediction_max_velocity: float = _f("prediction.max_velocity", 3.0, 0.0, 20.0, "m/s", lo_open=True)
@@ -230,6 +253,9 @@ class FilterConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             _check(f, getattr(self, f.name))
+        if self.tremor_high <= self.tremor_low:
+            raise ConfigError("tremor.high", self.tremor_high,
+                              f"a number in (tremor.low = {_num(self.tremor_low)}, 25] Hz")
         if self.prediction_restart_after < self.prediction_max_gap:
             raise ConfigError(
                 "prediction.restart_after",
@@ -375,6 +401,8 @@ class FilterUpdate:
         mahalanobis_rotation: The orientation's squared normalised innovation [1].
         reason: Why the sample was GATED (None otherwise).
         compute_time: Time spent in :meth:`PoseFilter.update` [s] (``time.perf_counter``).
+        acceleration: Estimated linear acceleration [m/s^2], shape (3,).
+        angular_acceleration: Estimated body-frame angular acceleration [rad/s^2], shape (3,).
     """
 
     status: FilterStatus
@@ -390,6 +418,8 @@ class FilterUpdate:
     mahalanobis_rotation: float = 0.0
     reason: GateReason | None = None
     compute_time: float = 0.0
+    acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    angular_acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 @dataclass(frozen=True, eq=False)
@@ -406,6 +436,8 @@ class FilterEstimate:
         predicted: True when the pose was extrapolated beyond the last accepted sample.
         held: True when ``age`` > ``prediction.max_gap``: the pose is held at the
             prediction made ``max_gap`` after the last accepted sample.
+        acceleration: Acceleration used [m/s^2] (zeros once held).
+        angular_acceleration: Body-frame angular acceleration used [rad/s^2] (zeros once held).
     """
 
     t: float
@@ -416,6 +448,8 @@ class FilterEstimate:
     age: float
     predicted: bool
     held: bool
+    acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    angular_acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 # --------------------------------------------------------------------------- the filter
@@ -426,61 +460,81 @@ _ORTHO_TOL = 1e-3  # largest |R^T R - I| entry accepted as a rotation
 _MAX_COORD = 1e4  # [m] a position coordinate beyond this is invalid (the link's own limit is 10 m)
 
 
-def _kf(meas_std: float) -> KalmanFilter:
-    kf = KalmanFilter(dim_x=6, dim_z=3)
-    kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
-    kf.R = np.eye(3) * meas_std**2
-    kf.inv = _inv3  # S is 3x3 symmetric positive definite
-    return kf
+class _Channel:
+    """One channel of the filter (position, or the orientation's error state), the same model on each of
+    the three axes: a constant-acceleration voluntary motion ``[x, v, a]`` driven by white jerk of
+    density ``q_density``, plus (``tremor_density > 0``) two damped oscillators, each a rotating phasor
+    ``[c, s]`` driven by white noise, whose ``c`` adds to the measurement: ``z = x + c1 + c2 + noise``.
 
+    The three axes share the model and the noise, hence the covariance: one (n, n) covariance and one
+    gain serve all three, and the state is an (n, 3) matrix (a column per axis). filterpy does the
+    covariance algebra (``predict`` and the Joseph-form ``update``); the gain is applied to the three
+    columns here.
+    """
 
-class _CV:
-    """Preallocated F and Q of a 3-axis constant-velocity model (state [x (3), v (3)])."""
+    def __init__(self, meas_std: float, q_density: float, tremor_density: float, band: tuple[float, float],
+                 v_std0: float):
+        self.n = n = 3 + (4 if tremor_density > 0.0 else 0)
+        self.q = q_density**2  # power spectral density of the white jerk
+        self.qt = tremor_density**2
+        width = band[1] - band[0]
+        self.omega = (2.0 * math.pi * (band[0] + 0.25 * width), 2.0 * math.pi * (band[1] - 0.25 * width))
+        self.sigma = math.pi * 0.5 * width  # [1/s] decay: a half-power width of half the band [Hz]
+        self.H = np.zeros((1, n))
+        self.H[0, 0] = 1.0
+        self.H[0, 3::2] = 1.0
+        self.R = np.array([[meas_std**2]])
+        self.F = np.eye(n)
+        self.Q = np.zeros((n, n))
+        # initial covariance: the measurement's for the pose, wide ones for the rates (the acceleration's:
+        # the velocity's reached in 0.25 s), the tremor's stationary spread (q / 2 sigma) for the oscillators
+        self.P0 = np.diag([meas_std**2, v_std0**2, (4.0 * v_std0) ** 2] + [self.qt / (2.0 * self.sigma)] * (n - 3))
+        self._k1 = np.zeros((n, 1))
+        self.X = np.zeros((n, 3))
+        self.P = self.P0.copy()
 
-    def __init__(self, q_density: float):
-        self.q = q_density**2  # power spectral density of the white acceleration
-        self.F = np.eye(6)
-        self.Q = np.zeros((6, 6))
+    def set(self, dt_mean: float, dt: float) -> None:
+        """F and Q over a step of dt [s]; the voluntary mean is propagated over dt_mean (<= dt)."""
+        F, Q, q = self.F, self.Q, self.q
+        d2 = dt * dt
+        d3 = d2 * dt
+        F[0, 1] = F[1, 2] = dt_mean
+        F[0, 2] = 0.5 * dt_mean * dt_mean
+        Q[0, 0] = q * d3 * d2 / 20.0
+        Q[0, 1] = Q[1, 0] = q * d2 * d2 / 8.0
+        Q[0, 2] = Q[2, 0] = q * d3 / 6.0
+        Q[1, 1] = q * d3 / 3.0
+        Q[1, 2] = Q[2, 1] = q * d2 / 2.0
+        Q[2, 2] = q * dt
+        if self.n > 3:
+            e = math.exp(-self.sigma * dt)
+            qt = self.qt * (1.0 - e * e) / (2.0 * self.sigma)  # exact for the decaying phasor
+            for i, w in ((3, self.omega[0]), (5, self.omega[1])):
+                c, s = e * math.cos(w * dt), e * math.sin(w * dt)
+                F[i, i], F[i, i + 1], F[i + 1, i], F[i + 1, i + 1] = c, -s, s, c
+                Q[i, i] = Q[i + 1, i + 1] = qt
 
-    def set(self, dt_mean: float, dt_noise: float) -> None:
-        """F for a mean propagation over ``dt_mean`` [s], Q for noise over ``dt_noise`` [s]."""
-        F, Q, t = self.F, self.Q, dt_noise
-        qpp = self.q * t * t * t / 3.0
-        qpv = self.q * t * t / 2.0
-        qvv = self.q * t
-        for i in range(3):  # scalar stores: cheaper than fancy indexing for 3 entries
-            F[i, i + 3] = dt_mean
-            Q[i, i] = qpp
-            Q[i, i + 3] = Q[i + 3, i] = qpv
-            Q[i + 3, i + 3] = qvv
+    def predicted(self) -> tuple[np.ndarray, np.ndarray]:
+        """(X, P) one step ahead (new arrays: the current ones stay intact)."""
+        return kf_predict(self.X, self.P, self.F, self.Q)
 
+    def innovation(self, X: np.ndarray, P: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, float]:
+        """(z - H X, its variance H P H^T + R per axis) for the predicted state."""
+        return z - self.H.dot(X)[0], float(self.H.dot(P).dot(self.H.T)[0, 0] + self.R[0, 0])
 
-def _inv3(S: np.ndarray) -> np.ndarray:
-    """Inverse of a symmetric positive definite 3x3 matrix (closed form; filterpy's ``inv`` hook,
-    3x cheaper than ``np.linalg.inv`` at this size). Falls back to numpy when near singular."""
-    (a, b, c), (_, d, e), (_, _, f) = S.tolist()
-    A00, A01, A02 = d * f - e * e, c * e - b * f, b * e - c * d
-    A11, A12, A22 = a * f - c * c, b * c - a * e, a * d - b * b
-    det = a * A00 + b * A01 + c * A02
-    if not det > 1e-300:
-        return np.linalg.pinv(S)
-    k = 1.0 / det
-    return np.array([[A00 * k, A01 * k, A02 * k], [A01 * k, A11 * k, A12 * k], [A02 * k, A12 * k, A22 * k]])
+    def correct(self, X: np.ndarray, P: np.ndarray, y: np.ndarray) -> None:
+        """The posterior from the predicted (X, P) and the innovation y (3,)."""
+        # filterpy's update of a zero state with a unit measurement returns the gain as the state
+        K, self.P = kf_update(self._k1, P, 1.0, self.R, self.H)
+        self.X = X + K.dot(y[None, :])
 
-
-def _quad_inv3(S: np.ndarray, y: np.ndarray) -> float:
-    """``y^T S^-1 y`` for a symmetric positive definite 3x3 ``S`` (closed form; inf if singular)."""
-    (a, b, c), (_, d, e), (_, _, f) = S.tolist()
-    x0, x1, x2 = y.tolist()
-    # adjugate of the symmetric matrix [[a b c] [b d e] [c e f]]
-    A00, A01, A02 = d * f - e * e, c * e - b * f, b * e - c * d
-    A11, A12, A22 = a * f - c * c, b * c - a * e, a * d - b * b
-    det = a * A00 + b * A01 + c * A02
-    if not det > 0.0:
-        return math.inf
-    q = (A00 * x0 * x0 + A11 * x1 * x1 + A22 * x2 * x2
-         + 2.0 * (A01 * x0 * x1 + A02 * x0 * x2 + A12 * x1 * x2)) / det  # fmt: skip
-    return q if math.isfinite(q) else math.inf  # huge y: inf, never NaN
+    def restart(self, x: np.ndarray, keep_velocity: bool) -> None:
+        X = np.zeros((self.n, 3))
+        X[0] = x
+        if keep_velocity:
+            X[1] = self.X[1]
+        self.X = X
+        self.P = self.P0.copy()
 
 
 def _clamp_norm(v: np.ndarray, limit: float) -> None:
@@ -502,15 +556,11 @@ class PoseFilter:
     def __init__(self, config: FilterConfig | None = None):
         self.config = config or FilterConfig()
         c = self.config
-        self._kp = _kf(c.position_measurement_noise)
-        self._kr = _kf(c.orientation_measurement_noise)
-        self._cvp = _CV(c.position_process_noise)
-        self._cvr = _CV(c.orientation_process_noise)
-        # initial covariance: the measurement's for the pose, a wide one for the velocities
-        self._P0p = np.diag([c.position_measurement_noise**2] * 3 + [(0.5 * c.prediction_max_velocity) ** 2] * 3)
-        self._P0r = np.diag(
-            [c.orientation_measurement_noise**2] * 3 + [(0.5 * c.prediction_max_angular_velocity) ** 2] * 3
-        )
+        band = (c.tremor_low, c.tremor_high)
+        self._cp = _Channel(c.position_measurement_noise, c.position_process_noise, c.position_tremor_noise,
+                            band, 0.5 * c.prediction_max_velocity)
+        self._cr = _Channel(c.orientation_measurement_noise, c.orientation_process_noise,
+                            c.orientation_tremor_noise, band, 0.5 * c.prediction_max_angular_velocity)
         self._counts = {s: 0 for s in FilterStatus}
         self.reset()
 
@@ -535,10 +585,8 @@ class PoseFilter:
         """Forget everything: the next sample initialises the filter (INIT)."""
         self._t: float | None = None
         self._R_hat = np.eye(3)
-        self._kp.x = np.zeros((6, 1))
-        self._kr.x = np.zeros((6, 1))
-        self._kp.P = self._P0p.copy()
-        self._kr.P = self._P0r.copy()
+        self._cp.restart(np.zeros(3), keep_velocity=False)
+        self._cr.restart(np.zeros(3), keep_velocity=False)
         self._cand: list[tuple[float, np.ndarray, np.ndarray]] = []  # gated samples of a candidate jump
         self._t_prev = -math.inf  # time of the previous valid sample (accepted or gated)
 
@@ -557,18 +605,8 @@ class PoseFilter:
         return self._result(t0, FilterStatus.INIT, t)
 
     def _restart(self, t: float, p: np.ndarray, R: np.ndarray, keep_velocity: bool) -> None:
-        kp, kr = self._kp, self._kr
-        x = np.zeros((6, 1))
-        x[:3, 0] = p
-        if keep_velocity:
-            x[3:] = kp.x[3:]
-        kp.x = x
-        kp.P = self._P0p.copy()
-        xr = np.zeros((6, 1))
-        if keep_velocity:
-            xr[3:] = kr.x[3:]
-        kr.x = xr
-        kr.P = self._P0r.copy()
+        self._cp.restart(p, keep_velocity)
+        self._cr.restart(np.zeros(3), keep_velocity)
         self._R_hat = R.copy()
         self._t = t
         self._t_prev = t
@@ -625,28 +663,27 @@ class PoseFilter:
             self._restart(t, p, R, keep_velocity=False)
             return self._result(t0, FilterStatus.INIT, t)
 
-        kp, kr = self._kp, self._kr
+        cp, cr = self._cp, self._cr
         dt = t - self._t
         dt_mean = min(dt, c.prediction_max_gap)
-        # keep the posterior: a gated sample must leave no trace
-        xp, Pp, xr, Pr, R_hat = kp.x, kp.P, kr.x, kr.P, self._R_hat
 
-        # ---- predict both (filterpy assigns new x, P: the saved ones stay intact)
-        self._cvp.set(dt_mean, dt)
-        self._cvr.set(dt_mean, dt)
-        kp.predict(F=self._cvp.F, Q=self._cvp.Q)
-        kr.predict(F=self._cvr.F, Q=self._cvr.Q)
-        # orientation: fold the predicted angle into the reference (theta -> 0)
-        R_pred = R_hat @ so3_exp(kr.x[:3, 0])
-        kr.x[:3] = 0.0
+        # ---- predict both (new arrays: a gated sample leaves the posterior as it was)
+        cp.set(dt_mean, dt)
+        cr.set(dt_mean, dt)
+        Xp, Pp = cp.predicted()
+        Xr, Pr = cr.predicted()
+        # orientation: fold the predicted voluntary angle into the reference (theta -> 0)
+        R_pred = self._R_hat.dot(so3_exp(Xr[0]))
+        Xr[0] = 0.0
 
-        # ---- innovations and gates
-        y_p = p - kp.x[:3, 0]
-        z_r = so3_log(R_pred.T @ R)
-        e_p = math.sqrt(float(y_p @ y_p))
-        e_r = math.sqrt(float(z_r @ z_r))
-        d_p = _quad_inv3(kp.P[:3, :3] + kp.R, y_p)
-        d_r = _quad_inv3(kr.P[:3, :3] + kr.R, z_r)
+        # ---- innovations (the tremor estimate is part of the prediction) and gates
+        y_p, s_p = cp.innovation(Xp, Pp, p)
+        y_r, s_r = cr.innovation(Xr, Pr, so3_log(R_pred.T.dot(R)))
+        yy_p, yy_r = float(y_p.dot(y_p)), float(y_r.dot(y_r))
+        e_p = math.sqrt(yy_p)
+        e_r = math.sqrt(yy_r)
+        d_p = yy_p / s_p  # y^T S^-1 y with S = s I (the axes share the covariance)
+        d_r = yy_r / s_r
         d = max(d_p, d_r)
         reason = None
         if e_p > c.gate_position:
@@ -657,18 +694,17 @@ class PoseFilter:
             reason = GateReason.MAHALANOBIS
 
         if reason is not None:
-            kp.x, kp.P, kr.x, kr.P = xp, Pp, xr, Pr  # undo the prediction
             self._t_prev = t
             return self._candidate(t0, t, p, R, (e_p, e_r, d_p, d_r), reason)
 
         # ---- accepted: update, fold, clamp
         self._cand.clear()
-        kp.update(p)
-        kr.update(z_r)
-        self._R_hat = R_pred @ so3_exp(kr.x[:3, 0])
-        kr.x[:3] = 0.0
-        _clamp_norm(kp.x[3:, 0], c.prediction_max_velocity)
-        _clamp_norm(kr.x[3:, 0], c.prediction_max_angular_velocity)
+        cp.correct(Xp, Pp, y_p)
+        cr.correct(Xr, Pr, y_r)
+        self._R_hat = R_pred.dot(so3_exp(cr.X[0]))
+        cr.X[0] = 0.0
+        _clamp_norm(cp.X[1], c.prediction_max_velocity)
+        _clamp_norm(cr.X[1], c.prediction_max_angular_velocity)
         self._t = t
         self._t_prev = t
         return self._result(t0, FilterStatus.ACCEPTED, t, (e_p, e_r, d_p, d_r))
@@ -701,7 +737,7 @@ class PoseFilter:
         est = self._extrapolate(t)
         return FilterUpdate(
             FilterStatus.GATED, t, est[0], est[1], est[2], est[3], e_p, e_r, max(d_p, d_r), d_p, d_r, reason,
-            time.perf_counter() - t0,
+            time.perf_counter() - t0, self._cp.X[2].copy(), self._cr.X[2].copy(),
         )  # fmt: skip
 
     def _gated(self, t0: float, t: float, reason: GateReason) -> FilterUpdate:
@@ -722,19 +758,21 @@ class PoseFilter:
         self._counts[status] += 1
         e_p, e_r, d_p, d_r = inn
         return FilterUpdate(
-            status, t, self._kp.x[:3, 0].copy(), self._R_hat.copy(), self._kp.x[3:, 0].copy(),
-            self._kr.x[3:, 0].copy(), e_p, e_r, max(d_p, d_r), d_p, d_r, None, time.perf_counter() - t0,
+            status, t, self._cp.X[0].copy(), self._R_hat.copy(), self._cp.X[1].copy(),
+            self._cr.X[1].copy(), e_p, e_r, max(d_p, d_r), d_p, d_r, None, time.perf_counter() - t0,
+            self._cp.X[2].copy(), self._cr.X[2].copy(),
         )  # fmt: skip
 
     def _extrapolate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Position, rotation, velocity, angular velocity predicted at ``t`` (clamped to max_gap)."""
         assert self._t is not None
         dt = min(max(t - self._t, 0.0), self.config.prediction_max_gap)
-        v = self._kp.x[3:, 0]
-        w = self._kr.x[3:, 0]
-        pos = self._kp.x[:3, 0] + v * dt
-        rot = self._R_hat @ so3_exp(w * dt) if dt > 0.0 else self._R_hat.copy()
-        return pos, rot, v.copy(), w.copy()
+        Xp, Xr = self._cp.X, self._cr.X
+        pos = Xp[0] + Xp[1] * dt + (0.5 * dt * dt) * Xp[2]
+        if dt > 0.0:
+            rot = self._R_hat @ so3_exp(Xr[1] * dt + (0.5 * dt * dt) * Xr[2])
+            return pos, rot, Xp[1] + Xp[2] * dt, Xr[1] + Xr[2] * dt
+        return pos, self._R_hat.copy(), Xp[1].copy(), Xr[1].copy()
 
     def predict(self, t: float) -> FilterEstimate | None:
         """The pose predicted at time ``t`` [s] (>= the last update's time).
@@ -759,7 +797,8 @@ class PoseFilter:
         age = t - self._t
         held = age > self.config.prediction_max_gap
         pos, rot, v, w = self._extrapolate(t)
+        a, al = self._cp.X[2].copy(), self._cr.X[2].copy()
         if held:
-            v[:] = 0.0
-            w[:] = 0.0
-        return FilterEstimate(t, pos, rot, v, w, max(age, 0.0), age > 0.0, held)
+            for x in (v, w, a, al):
+                x[:] = 0.0
+        return FilterEstimate(t, pos, rot, v, w, max(age, 0.0), age > 0.0, held, a, al)

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+import pinocchio as pin
 
 from .config import ControllerConfig
 from .filter import FilterConfig, FilterStatus, PoseFilter
@@ -34,6 +35,7 @@ log = logging.getLogger(__name__)
 
 
 FRAME_PERIOD = 1.0 / 60.0  #: [s] the app's pose rate (ARKit): a sample later than 1.5 of these is missed
+TARGET_STEP = 0.01  #: [s] the target's velocity is mapped as the difference of two mapped poses this far apart
 
 
 class Status(str, enum.Enum):
@@ -141,9 +143,9 @@ class Pipeline:
         self.dt = 1.0 / self.rate
         self.model = KinematicModel(config.model, config.limits)
         self.ik = DiffIK(self.model, config, self.dt)
+        self.filter_config = filter_config or FilterConfig.load("default")
         self.trajectory = CartesianTrajectory(config.trajectory, self.dt)
         self.mapping = Mapping(config.mapping)
-        self.filter_config = filter_config or FilterConfig.load("default")
         self.filter = PoseFilter(self.filter_config)
         self.sup = config.supervisor
         self.hand = None
@@ -168,6 +170,7 @@ class Pipeline:
         self._last_accept_t: float | None = None
         self._last_sample_t: float | None = None
         self._last_predict_t = -math.inf
+        self._t_tick: float | None = None  #: time of the last tick [s]: the trajectory's state is at it
         self._jump_until: float | None = None
         self._target: tuple[np.ndarray, np.ndarray] | None = None
         self._enabled = False
@@ -212,11 +215,28 @@ class Pipeline:
         self.counters.engagements += 1
         log.info("tracking (anchored at t=%.3f s)", t)
 
-    def _set_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
-        p, R = self.mapping.target(position, rotation)
-        p = self.ik.workspace.project(p)
+    def _set_target(self, t: float, est) -> None:
+        """The filter's estimate at time t [s] (a FilterUpdate or FilterEstimate) as the moving EE target
+        of the trajectory, at the time of its current state (the last tick): the estimate extrapolated
+        to that time (with its velocities and accelerations), then the mapping applied to it and to
+        its extrapolations TARGET_STEP before and after, so the target's velocity comes out of the
+        mapping itself, the workspace projection to all three (a target pressed onto a wall does not
+        move through it). The trajectory gets the target's velocity, not its acceleration: the
+        filter's acceleration at 60 Hz is too noisy to chase at the jerk limit (measured with the
+        feel suite: more wobble, and a spurious lead)."""
+        h = TARGET_STEP
+        lead = self._t_tick - t if self._t_tick is not None else 0.0  # the state's time minus the pose's
+        mapped = []
+        for d in (lead - h, lead, lead + h):
+            p = est.position + d * est.velocity + (0.5 * d * d) * est.acceleration
+            R = est.rotation.dot(pin.exp3(d * est.angular_velocity + (0.5 * d * d) * est.angular_acceleration))
+            p, R = self.mapping.target(p, R)
+            mapped.append((self.ik.workspace.project(p), R))
+        (p0, R0), (p, R), (p2, R2) = mapped
+        v = (p2 - p0) * (0.5 / h)
+        w = (pin.log3(R.T.dot(R2)) - pin.log3(R.T.dot(R0))) * (0.5 / h)  # body frame of R
         self._target = (p, R)
-        self.trajectory.set_target(p, R)
+        self.trajectory.set_target(p, R, v, w)
 
     # ------------------------------------------------------------------ inputs
     def on_event(self, event: LinkEvent) -> None:
@@ -319,7 +339,7 @@ class Pipeline:
             if upd.status == FilterStatus.INIT:  # the filter restarted after a gap: re-anchor there
                 self._engage(s.t)
                 return
-            self._set_target(upd.position, upd.rotation)
+            self._set_target(s.t, upd)
 
     # ------------------------------------------------------------------ the tick
     def _maybe_engage(self, t: float) -> None:
@@ -346,7 +366,7 @@ class Pipeline:
                 self._last_predict_t = t
                 est = self.filter.predict(t)
                 if est is not None and est.predicted:
-                    self._set_target(est.position, est.rotation)
+                    self._set_target(t, est)
         else:
             self._maybe_engage(t)
         t1 = time.perf_counter()
@@ -374,6 +394,7 @@ class Pipeline:
             # the fingers follow only while tracking; the 20-30 Hz retargeter output is
             # spread over the control ticks within the hand's velocity limits
             self.hand_q = self.hand_q + np.clip(self._hand_target - self.hand_q, -self._hand_step, self._hand_step)
+        self._t_tick = t
         t3 = time.perf_counter()
         return Tick(
             t=t, q=self.q, dq=self.dq, ee_pos=ee_p, ee_quat=rotation_to_quat_wxyz(ee_R), target_pos=target_pos,

@@ -1,11 +1,23 @@
-"""Jerk-limited Cartesian reference at control rate (ruckig, online).
+"""Jerk-limited Cartesian reference at control rate (ruckig, online), tracking a moving target.
 
 Six coordinates: EE position [m] and the orientation as a rotation vector
 [rad] about a reference rotation R_ref (re-based when it grows past 1 rad, so
-the rotation vector stays far from its singularity at pi). Each tick moves the
-reference toward the latest target within velocity, acceleration and jerk
-limits; the IK tracks the result. Like ruckig itself, :meth:`step` returns a
-result code and never raises in the real-time path.
+the rotation vector stays far from its singularity at pi).
+
+The target is a *moving* pose: where the hand is and how fast it moves
+(:meth:`CartesianTrajectory.set_target` with a velocity), extrapolated at that
+velocity until the next one arrives. ruckig plans in the target's moving frame:
+its state is the error ``e = x - x_T(t)`` (and its rates) and its target is
+``e = 0`` at rest, with the velocity bounds shifted by the target's velocity
+(``-v_max - v_T <= de/dt <= v_max - v_T``), so the reference ``x = x_T + e``
+keeps every configured velocity, acceleration and jerk limit exactly while it
+converges onto the moving target instead of planning to stop at each sample (a
+stop-at-every-sample plan trails a moving hand by about ``v / 2a + a / j``).
+A target velocity beyond the limits is clamped: the reference then saturates
+at the limits and catches up, time-optimally, once the hand slows.
+
+Like ruckig itself, :meth:`step` returns a result code and never raises in the
+real-time path.
 """
 
 from __future__ import annotations
@@ -25,6 +37,8 @@ log = logging.getLogger(__name__)
 
 REBASE_ANGLE = 1.0  #: [rad] rotation vector norm past which R_ref is moved to the current orientation
 _OK = (Result.Working, Result.Finished)
+_TINY_POSITION = 1e-12  #: [m, rad] errors below this are zero for ruckig
+_TINY_RATE = 1e-9  #: [m/s, rad/s, m/s^2, rad/s^2] rates below this are zero for ruckig
 
 
 class TrajectoryStatus(enum.Enum):
@@ -64,64 +78,137 @@ class CartesianTrajectory:
         self._inp = InputParameter(6)
         self._out = OutputParameter(6)
         inp = self._inp
-        inp.max_velocity = [spec.max_velocity] * 3 + [spec.max_angular_velocity] * 3
-        inp.max_acceleration = [spec.max_acceleration] * 3 + [spec.max_angular_acceleration] * 3
+        self._vmax = np.array([spec.max_velocity] * 3 + [spec.max_angular_velocity] * 3)
+        self._amax = np.array([spec.max_acceleration] * 3 + [spec.max_angular_acceleration] * 3)
+        #: the largest target velocity / acceleration followed: under the limits, so ruckig keeps a
+        #: margin to correct the error while moving with the target
+        self._v_follow = 0.98 * self._vmax
+        self._a_follow = 0.9 * self._amax
+        inp.max_velocity = self._vmax.tolist()
+        inp.min_velocity = (-self._vmax).tolist()
+        inp.max_acceleration = self._amax.tolist()
+        inp.min_acceleration = (-self._amax).tolist()
         inp.max_jerk = [spec.max_jerk] * 3 + [spec.max_angular_jerk] * 3
+        inp.target_position = [0.0] * 6  # e = 0: on the moving frame, at its rates
         inp.target_velocity = [0.0] * 6
         inp.target_acceleration = [0.0] * 6
         self._R_ref = np.eye(3)
-        self._target_p = np.zeros(3)
-        self._target_R = np.eye(3)
+        # the target as given (base frame; angular rates in the body frame of R), at the state's time then
+        self._target = (np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+        # the target's parabola in coordinates about R_ref: x0 + v0 tau + a0 tau^2 / 2, tau the state's
+        # time since it was given
+        self._x0, self._v0, self._a0 = np.zeros(6), np.zeros(6), np.zeros(6)
+        self._tau = 0.0
+        # the frame ruckig's error state is relative to (the parabola's state at the last re-framing)
+        self._xF, self._vF, self._aF = np.zeros(6), np.zeros(6), np.zeros(6)
+        self._x = np.zeros(6)  # the state (coordinates about R_ref, their first and second rates)
+        self._dx = np.zeros(6)
+        self._ddx = np.zeros(6)
         self.errors = 0
         self.ready = False
-        self._r_norm = 0.0  #: |rotation vector| of the current state [rad]
-        self._dirty = True  # the target (or R_ref) changed since it was last given to ruckig
+
+    # ------------------------------------------------------------------ the target
+    def _coordinates(self) -> None:
+        """The given target as a parabola in coordinates about R_ref (rates and accelerations clamped)."""
+        p, R, v, w, a, al = self._target
+        r = pin.log3(self._R_ref.T.dot(R))
+        Jl = pin.Jlog3(pin.exp3(r))  # body angular rates -> rotation-vector rates
+        rate = np.concatenate([v, Jl.dot(w)])
+        acc = np.concatenate([a, Jl.dot(al)])
+        np.clip(rate, -self._v_follow, self._v_follow, out=rate)
+        np.clip(acc, -self._a_follow, self._a_follow, out=acc)
+        rate[np.abs(rate) < _TINY_RATE] = 0.0
+        acc[np.abs(acc) < _TINY_RATE] = 0.0
+        self._x0, self._v0, self._a0 = np.concatenate([p, r]), rate, acc
+        self._tau = 0.0
+
+    def _frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The parabola's state at the state's time; its velocity kept inside the follow limits (where it
+        would leave them, it goes on at the limit, without acceleration)."""
+        tau = self._tau
+        v = self._v0 + self._a0 * tau
+        x = self._x0 + self._v0 * tau + (0.5 * tau * tau) * self._a0
+        a = self._a0
+        out = np.abs(v) > self._v_follow
+        if out.any():
+            v = np.clip(v, -self._v_follow, self._v_follow)
+            a = np.where(out, 0.0, a)
+        return x, v, a
+
+    def _on_frame(self) -> bool:
+        """The state is on the frame (to rounding) and the frame's next step keeps the velocity limit."""
+        xF, vF, aF = self._xF, self._vF, self._aF
+        return bool(np.abs(self._x - xF).max() < _TINY_POSITION and np.abs(self._dx - vF).max() < _TINY_RATE
+                    and np.abs(self._ddx - aF).max() < _TINY_RATE and np.all(np.abs(vF + aF * self.dt) <= self._vmax))
+
+    def _reframe(self) -> None:
+        """Express the state as ruckig's error to the frame at the state's time."""
+        xF, vF, aF = self._xF, self._vF, self._aF
+        e, de, dde = self._x - xF, self._dx - vF, self._ddx - aF
+        inp = self._inp
+        # ruckig fails on denormal-sized values (e.g. 1e-19 rad/s left by a rotation at rest): snap them
+        inp.current_position = np.where(np.abs(e) < _TINY_POSITION, 0.0, e).tolist()
+        inp.current_velocity = np.where(np.abs(de) < _TINY_RATE, 0.0, de).tolist()
+        inp.current_acceleration = np.where(np.abs(dde) < _TINY_RATE, 0.0, dde).tolist()
+        # the bounds of x's rates, as bounds of e's: the frame's velocity changes by aF dt within the tick
+        margin = np.abs(aF) * self.dt
+        inp.min_velocity = (-self._vmax - vF + margin).tolist()
+        inp.max_velocity = (self._vmax - vF - margin).tolist()
+        inp.min_acceleration = (-self._amax - aF).tolist()
+        inp.max_acceleration = (self._amax - aF).tolist()
 
     def reset(self, position: np.ndarray, rotation: np.ndarray, twist: np.ndarray | None = None) -> None:
-        """Start from this pose (and twist [m/s, rad/s], default rest), target = here."""
+        """Start from this pose (and twist [m/s, rad/s], default rest), target = here, at rest."""
         self._otg = Ruckig(6, self.dt)  # no state from before the reset
         self._R_ref = rotation.copy()
         tw = np.zeros(6) if twist is None else np.asarray(twist, float)
-        tw = np.where(np.abs(tw) < 1e-9, 0.0, tw)  # ruckig fails on denormal-sized velocities
         # rotation vector rate at r = 0 equals the body angular velocity
-        w_body = rotation.T @ tw[3:]
-        inp = self._inp
-        inp.current_position = [*position, 0.0, 0.0, 0.0]
-        inp.current_velocity = [*tw[:3], *w_body]
-        inp.current_acceleration = [0.0] * 6
-        self._target_p = position.copy()
-        self._target_R = rotation.copy()
-        self._dirty = True
-        self._r_norm = 0.0
+        self._x = np.concatenate([position, np.zeros(3)])
+        self._dx = np.concatenate([tw[:3], rotation.T @ tw[3:]])
+        self._ddx = np.zeros(6)
+        z = np.zeros(3)
+        self._target = (position.copy(), rotation.copy(), z, z, z, z)
+        self._coordinates()
         self.ready = True
 
-    def set_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
-        """The pose to move to (base frame)."""
-        self._target_p = position
-        self._target_R = rotation
-        self._dirty = True
+    def set_target(self, position: np.ndarray, rotation: np.ndarray, velocity: np.ndarray | None = None,
+                   angular_velocity: np.ndarray | None = None, acceleration: np.ndarray | None = None,
+                   angular_acceleration: np.ndarray | None = None) -> None:
+        """The pose to move to (base frame), as it is at the time of the current state (the last tick's
+        output), and how it moves from there: ``velocity`` [m/s] and ``acceleration`` [m/s^2] (base
+        frame), ``angular_velocity`` [rad/s] and ``angular_acceleration`` [rad/s^2] (body frame of
+        ``rotation``), default at rest. The reference converges onto the pose extrapolated with these
+        rates until the next call."""
+        z = np.zeros(3)
+        self._target = (position, rotation, z if velocity is None else velocity,
+                        z if angular_velocity is None else angular_velocity, z if acceleration is None else acceleration,
+                        z if angular_acceleration is None else angular_acceleration)
+        self._coordinates()
 
     def hold(self) -> None:
-        """Brake to rest where the reference is (jerk-limited): the target becomes the current pose."""
+        """Brake to rest where the reference is (jerk-limited): the target becomes the current pose, at rest."""
         p, R = self.current_pose()
         self.set_target(p, R)
 
     def current_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        cp = self._inp.current_position
-        return np.array(cp[:3]), self._R_ref @ pin.exp3(np.array(cp[3:]))
+        x = self._x
+        return x[:3].copy(), self._R_ref @ pin.exp3(x[3:])
 
     def _rebase(self) -> None:
-        inp = self._inp
-        r = np.array(inp.current_position[3:])
+        r = self._x[3:]
         # new reference = current orientation; express the rotation-vector rate as the body
         # angular velocity (Jexp at r) and the acceleration approximately the same way
         Jr = pin.Jexp3(r)
         self._R_ref = self._R_ref @ pin.exp3(r)
-        inp.current_position = [*inp.current_position[:3], 0.0, 0.0, 0.0]
-        inp.current_velocity = [*inp.current_velocity[:3], *(Jr @ np.array(inp.current_velocity[3:]))]
-        inp.current_acceleration = [*inp.current_acceleration[:3], *(Jr @ np.array(inp.current_acceleration[3:]))]
-        self._r_norm = 0.0
-        self._dirty = True
+        self._x[3:] = 0.0
+        self._dx[3:] = Jr @ self._dx[3:]
+        self._ddx[3:] = Jr @ self._ddx[3:]
+        # the target moved along its parabola since it was given: restart it at the state's time
+        p, R, v, w, a, al = self._target
+        tau = self._tau
+        self._target = (p + v * tau + (0.5 * tau * tau) * a, R @ pin.exp3(w * tau + (0.5 * tau * tau) * al),
+                        v + a * tau, w + al * tau, a, al)
+        self._coordinates()
 
     def _update(self):
         try:
@@ -132,37 +219,46 @@ class CartesianTrajectory:
 
     def step(self) -> Reference:
         """Advance one control period."""
-        if self._r_norm >= REBASE_ANGLE:  # |r| of the current state (kept below)
+        if math.sqrt(self._x[3:].dot(self._x[3:])) >= REBASE_ANGLE:
             self._rebase()
-        inp, out = self._inp, self._out
-        if self._dirty:  # unchanged input: ruckig only samples its trajectory (no recalculation)
-            r_target = pin.log3(self._R_ref.T.dot(self._target_R))
-            inp.target_position = [*self._target_p, *r_target]
-            self._dirty = False
-        res = self._update()
-        if res not in _OK:
-            self.errors += 1
-            log.warning("ruckig refused the input (%s): holding", res)
-            # brake: keep the state, aim at it (the next tick can succeed)
-            inp.target_position = list(inp.current_position)
-            self._dirty = True
+        dt = self.dt
+        ct = 0.0
+        self._xF, self._vF, self._aF = self._frame()
+        if self._on_frame():  # on the target: follow its parabola exactly, no need for ruckig
+            xF, vF, aF = self._xF, self._vF, self._aF
+            self._x = xF + vF * dt + (0.5 * dt * dt) * aF
+            self._dx = vF + aF * dt
+            self._ddx = aF.copy()
+            status = TrajectoryStatus.FINISHED
+        else:
+            self._reframe()
+            out = self._out
             res = self._update()
             if res not in _OK:
-                inp.current_velocity = [0.0] * 6
-                inp.current_acceleration = [0.0] * 6
+                self.errors += 1
+                log.warning("ruckig refused the input (%s): holding", res)
+                # brake: the target at rest where the state is (the next tick can succeed)
                 p, R = self.current_pose()
-                return Reference(p, R, np.zeros(6), TrajectoryStatus.ERROR, 0.0)
-            status = TrajectoryStatus.ERROR
-        else:
-            status = TrajectoryStatus.WORKING if res == Result.Working else TrajectoryStatus.FINISHED
-        ct = out.calculation_duration * 1e-6 if out.new_calculation else 0.0
-        out.pass_to_input(inp)
-        new = out.new_position
-        pos = np.array(new)
-        twist = np.array(out.new_velocity)
+                self.set_target(p, R)
+                self._xF, self._vF, self._aF = self._frame()
+                self._reframe()
+                res = self._update()
+                if res not in _OK:
+                    self._dx[:] = 0.0
+                    self._ddx[:] = 0.0
+                    return Reference(p, R, np.zeros(6), TrajectoryStatus.ERROR, 0.0)
+                status = TrajectoryStatus.ERROR
+            else:
+                status = TrajectoryStatus.WORKING if res == Result.Working else TrajectoryStatus.FINISHED
+            ct = out.calculation_duration * 1e-6 if out.new_calculation else 0.0
+            xF, vF, aF = self._xF, self._vF, self._aF  # the frame moves as a parabola within the tick
+            self._x = np.array(out.new_position) + xF + vF * dt + (0.5 * dt * dt) * aF
+            self._dx = np.array(out.new_velocity) + vF + aF * dt
+            self._ddx = np.array(out.new_acceleration) + aF
+        self._tau += dt
+        pos = self._x
+        twist = self._dx.copy()
         r = pos[3:]
-        self._r_norm = math.hypot(new[3], new[4], new[5])
         R = self._R_ref.dot(pin.exp3(r))  # .dot: cheaper than @ on 3 x 3
         twist[3:] = R.dot(pin.Jexp3(r).dot(twist[3:]))  # rotation-vector rate -> base-frame angular velocity
-        return Reference(pos[:3], R, twist, status, ct)
-
+        return Reference(pos[:3].copy(), R, twist, status, ct)

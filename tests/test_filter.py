@@ -141,14 +141,19 @@ def test_presets_load(name):
 
 
 def test_presets_are_ordered_by_smoothing():
-    """default equals the built-in defaults; smooth filters more (lower bandwidth) than default, reactive less."""
+    """default equals the built-in defaults; on the feel stream the filter alone cuts the hand's tremor
+    most with smooth, least with reactive (the presets' trade-off, measured, not read off the numbers)."""
+    from teledex_rt import feel
+
     assert FilterConfig.load("default") == FilterConfig()
-
-    def bandwidth(c: FilterConfig) -> float:  # the steady state depends on the ratio q / r
-        return c.position_process_noise / c.position_measurement_noise
-
-    s, d, r = (FilterConfig.load(n) for n in ("smooth", "default", "reactive"))
-    assert bandwidth(s) < bandwidth(d) < bandwidth(r)
+    s = feel.feel_stream(feel.FeelSpec(duration=8.0))
+    m = s.t > 1.0
+    cut = {}
+    for name in ("reactive", "default", "smooth"):
+        f = PoseFilter(FilterConfig.load(name))
+        est = np.array([f.update(t, p, R).position for t, p, R in zip(s.t, s.position, s.rotation)])
+        cut[name] = feel.tremor_cut(s.t[m], s.position[m], s.t[m], est[m])
+    assert cut["reactive"] < cut["default"] < cut["smooth"], cut
 
 
 # --------------------------------------------------------------------------- SO(3)
@@ -240,10 +245,11 @@ def test_straight_line_is_smoothed():
     v = np.array([0.2, -0.1, 0.05])
     truth = np.array([0.1, 0.0, -0.2]) + np.outer(t - t[0], v)
     meas = truth + rng.normal(0, 1e-3, truth.shape)
-    f = PoseFilter(FilterConfig(position_measurement_noise=1e-3))
+    # a low process noise: the filter's own smoothing (the presets leave part of it to the jerk limit)
+    f = PoseFilter(FilterConfig(position_measurement_noise=1e-3, position_process_noise=0.15))
     out = np.array([f.update(t[i], meas[i], np.eye(3)).position for i in range(n)])
     raw, flt = _rms((meas - truth)[60:]), _rms((out - truth)[60:])
-    assert flt < 0.8 * raw  # measured 0.69
+    assert flt < 0.8 * raw
     np.testing.assert_allclose(f.predict(t[-1]).velocity, v, atol=0.02)
 
 
