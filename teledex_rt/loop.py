@@ -7,7 +7,14 @@ so two replays are bit-identical.
 
 Live, :class:`ControlLoop` sleeps to absolute deadlines (``time.sleep`` to
 within ``spin`` of the deadline, then a short busy-wait) and counts deadline
-misses; samples arrive from the link thread through a bounded queue.
+misses; samples arrive from the link thread through a bounded queue. The
+sample-rate work (the filter update, the mapping, the new trajectory target) is
+done in the period's slack, as samples arrive, never between a deadline and
+the command it owes: a tick computes and sends its command, then the loop waits
+for the next deadline, applying each sample the moment it arrives, until
+``guard`` before that deadline (a sample arriving later is applied right after
+the next command). Replay applies every sample before the first tick at or
+after its arrival.
 """
 
 from __future__ import annotations
@@ -72,6 +79,7 @@ class LinkFeed(LinkListener):
     def __init__(self, maxlen: int = 256):
         self._q: collections.deque = collections.deque(maxlen=maxlen)
         self._lock = threading.Lock()
+        self._ready = threading.Event()  # set while items are waiting
         self.overflow = 0
 
     def _put(self, item) -> None:
@@ -79,6 +87,14 @@ class LinkFeed(LinkListener):
             if len(self._q) == self._q.maxlen:
                 self.overflow += 1  # the oldest is dropped: the loop stalled for a long time
             self._q.append(item)
+            self._ready.set()
+
+    def wait(self, timeout: float) -> bool:
+        """Block until an item is waiting or ``timeout`` [s] has passed; True when one is."""
+        return self._ready.wait(timeout)
+
+    def ticked(self) -> None:
+        """Called by the loop after each tick (a feed that keeps per-tick state resets it here)."""
 
     def on_sample(self, sample: Sample) -> None:
         self._put(sample)
@@ -93,6 +109,7 @@ class LinkFeed(LinkListener):
         with self._lock:
             items = list(self._q)
             self._q.clear()
+            self._ready.clear()
         return items
 
 
@@ -120,11 +137,14 @@ class ControlLoop:
         robot: The robot to command.
         clock: Seconds, monotonic; must be the link's clock (sample times are on it).
         spin: Busy-wait this long before each deadline [s] (sleep granularity).
+        guard: No sample is applied later than this before a deadline [s]: the sample-rate work
+            (filter update, mapping, new target; up to a few hundred us) never delays a command.
     """
 
     def __init__(self, pipeline: Pipeline, feed: LinkFeed, robot, clock: Callable[[], float],
-                 spin: float = 0.0002):
+                 spin: float = 0.0002, guard: float = 0.0005):
         self.pipeline, self.feed, self.robot, self.clock, self.spin = pipeline, feed, robot, clock, spin
+        self.guard = guard
         self.stats = LoopStats(periods=[])
         self.stop_event = threading.Event()
 
@@ -137,6 +157,13 @@ class ControlLoop:
             deadline = start + k * dt
             if duration is not None and deadline - start > duration:
                 break
+            # the slack: each sample applied as it arrives, until the guard before the deadline
+            while True:
+                left = deadline - self.guard - self.clock()
+                if left <= 0.0 or not self.feed.wait(left):
+                    break
+                for it in self.feed.drain():
+                    self.pipeline.feed(it)
             now = self.clock()
             if deadline - now > self.spin:
                 time.sleep(deadline - now - self.spin)
@@ -148,12 +175,11 @@ class ControlLoop:
                 if now - last > 1.5 * dt:
                     self.stats.misses += 1
             last = now
-            for it in self.feed.drain():
-                self.pipeline.feed(it)
             tick = self.pipeline.tick(now)
             self.robot.send_command(*tick.robot_command())
             if on_tick is not None:
                 on_tick(tick)
+            self.feed.ticked()
             self.stats.ticks += 1
             k += 1
             if now - deadline > 10 * dt:  # far behind: skip the missed deadlines instead of bursting

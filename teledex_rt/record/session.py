@@ -130,8 +130,8 @@ class RecordingFeed(LinkFeed):
         super().__init__(maxlen=1 << 20)
         self._pending: list[Line] = []
         self._writer = TraceWriter(capture) if capture else None
-        self.lines: list[Line] = []  #: lines of the items of the last drain (control thread)
-        self.items: list = []  #: the samples and events of the last drain
+        self.lines: list[Line] = []  #: lines of the items applied before this tick (control thread)
+        self.items: list = []  #: the samples and events applied before this tick
 
     # capture interface (link thread)
     def frame(self, t: float, text, message) -> None:
@@ -167,10 +167,17 @@ class RecordingFeed(LinkFeed):
 
     # control thread
     def drain(self) -> list:
+        """The items that arrived since the last drain; they (and their lines) are also kept in
+        :attr:`items` / :attr:`lines` until the loop's next tick has been handled (:meth:`ticked`)."""
         pairs = super().drain()
-        self.lines = [ln for lines, _ in pairs for ln in lines]
-        self.items = [item for _, item in pairs]
-        return list(self.items)
+        items = [item for _, item in pairs]
+        self.lines.extend(ln for lines, _ in pairs for ln in lines)
+        self.items.extend(items)
+        return items
+
+    def ticked(self) -> None:
+        self.lines = []
+        self.items = []
 
 
 class RecordingLinkServer(LinkServer):
