@@ -28,7 +28,7 @@ from .paths import resource_dir
 log = logging.getLogger(__name__)
 
 BENCH_DIR = resource_dir("benchmarks")
-SUITES = ("link", "e2e", "loop", "arm", "hand")
+SUITES = ("link", "e2e", "loop", "arm", "hand", "feel")
 
 
 def _load(name: str):
@@ -143,6 +143,24 @@ def _plots(out: Path, results: dict) -> list[str]:
             ax.legend(fontsize=7)
             ax.set_title("teledex-rt bench: control-loop period error over time")
             save(fig, "loop_period.png", 110)
+    feel = results.get("feel", {})
+    if feel.get("results"):
+        fig, ax = plt.subplots(figsize=(6.4, 4.4))
+        anchors = sorted(feel.get("anchors", []), key=lambda a: a["lag_ms"])
+        if anchors:
+            ax.plot([a["lag_ms"] for a in anchors], [a["tremor_cut"] for a in anchors], "o--", color="grey",
+                    label="1-euro filter alone, several settings (anchor)")
+        for r in feel["results"]:
+            ax.plot(r["lag_ms"], r["tremor_cut"], "s", ms=8, label=f"teledex-rt {r['preset']} (whole pipeline)")
+        ax.axvline(0.0, color="k", lw=0.5)
+        ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.set_xlabel("added lag behind the phone [ms] (negative: ahead)")
+        ax.set_ylabel("tremor power cut, 7-12 Hz [x] (log)")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+        ax.set_title("feel: lag against tremor cut (up and left is better)", fontsize=10)
+        save(fig, "feel.png", 110)
     return files
 
 

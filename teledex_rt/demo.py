@@ -8,6 +8,7 @@ shaded) and a rendered camera frame, and returns a summary.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import threading
 import time
@@ -214,6 +215,7 @@ class ArmDemoSummary:
     joint_margin_rad: float = 0.0
     workspace_margin_mm: float = 0.0
     tick_us: tuple = (0.0, 0.0)
+    lag_ms: float = math.nan  #: best-fit delay of the EE path behind the phone path [ms] (teledex_rt.feel)
     ik_fallbacks: int = 0
     digest: str = ""
     files: list = field(default_factory=list)
@@ -236,6 +238,8 @@ class ArmDemoSummary:
             f" max {self.track_err_mm[2]:.2f} mm; MuJoCo joints vs command: max {self.sim_err_rad:.4f} rad",
             f"  closest to a joint limit: {self.joint_margin_rad:.3f} rad; to a workspace wall: "
             f"{self.workspace_margin_mm:.1f} mm",
+            f"  added lag, EE path vs the phone's (best-fit delay over the longest tracking stretch): "
+            f"{self.lag_ms:.1f} ms",
             f"  tick compute (filter excluded): median {self.tick_us[0]:.0f} us, p99 {self.tick_us[1]:.0f} us",
             f"  command stream digest: {self.digest}",
         ]
@@ -247,6 +251,32 @@ class ArmDemoSummary:
                              f" {h['max_step_rad']:.4f} rad; closest thumb-index {h['min_pinch_mm']:.1f} mm")
         lines += [f"  wrote {f}" for f in self.files]
         return "\n".join(lines)
+
+
+def _added_lag_ms(rows: list, items: list) -> float:
+    """The feel suite's added lag (teledex_rt.feel.lag_fit) over the longest uninterrupted tracking run
+    (each re-engagement anchors the mapping anew, so one rigid fit holds only within a run)."""
+    from .feel import lag_fit
+    from .link.wire import Sample
+    from .pipeline import Status
+
+    best, start = (0, 0), None
+    for i, r in enumerate([*rows, None]):
+        on = r is not None and r[3] == Status.TRACKING
+        if on and start is None:
+            start = i
+        elif not on and start is not None:
+            best, start = max(best, (start, i), key=lambda b: b[1] - b[0]), None
+    t = np.array([rows[i][0] for i in range(*best)])
+    if len(t) < 500:  # under a second of tracking: no meaningful fit
+        return math.nan
+    smp = [x for x in items if isinstance(x, Sample) and t[0] <= x.t <= t[-1]]
+    try:
+        fit = lag_fit(np.array([x.t for x in smp]), np.array([x.position for x in smp]), t,
+                      np.array([rows[i][1] for i in range(*best)]), max_lag=0.2)
+    except ValueError:
+        return math.nan
+    return 1e3 * fit.lag
 
 
 def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool = True,
@@ -313,6 +343,7 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
     tt = np.array([r[6] for r in rows]) * 1e6
     s.tick_us = (float(np.median(tt)), float(np.percentile(tt, 99)))
     s.digest = digest.hexdigest()[:16]
+    s.lag_ms = _added_lag_ms(rows, items)
     if pipe.hand is not None:
         hq = np.array([r[7] for r in rows])
         h = pipe.hand
