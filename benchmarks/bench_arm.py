@@ -167,8 +167,8 @@ class Segment:
 def replay_pipeline(cfg: ControllerConfig, items: list, record: bool = False) -> dict:
     """One replay; the stage times of the tracking ticks, and (record) the EE reference by segment."""
     p = Pipeline(cfg)
-    times = {"filter": [], "mapping": [], "trajectory": [], "ik": [], "qp": [], "total": []}
-    filt_update, map_target = p.filter.update, p.mapping.target
+    times = {"filter": [], "mapping": [], "plan": [], "trajectory": [], "ik": [], "qp": [], "total": []}
+    filt_update, map_target, plan = p.filter.update, p.mapping.target, p.trajectory.set_target
 
     def timed_filter(*a, **k):
         tracking = p.status == Status.TRACKING
@@ -184,8 +184,15 @@ def replay_pipeline(cfg: ControllerConfig, items: list, record: bool = False) ->
         times["mapping"].append(time.perf_counter() - t0)  # only called while tracking
         return out
 
+    def timed_plan(*a, **k):
+        t0 = time.perf_counter()
+        out = plan(*a, **k)
+        times["plan"].append(time.perf_counter() - t0)  # a new target: its ruckig plan
+        return out
+
     p.filter.update = timed_filter  # instance attributes: this pipeline only
     p.mapping.target = timed_mapping
+    p.trajectory.set_target = timed_plan
     segments: list[Segment] = []
     q_prev, dq_prev = p.q.copy(), p.dq.copy()
     was_tracking = False
@@ -594,7 +601,8 @@ def markdown(results: list[dict], machine: dict, args) -> str:
     L = ["### Our pipeline, per stage (tracking only) [us]", "",
          "| robot | stage | samples | median / p99 / max [us] |", "|---|---|---|---|"]
     labels = {"filter": "filter update (per phone sample)", "mapping": "mapping target (per sample / predicted missed frame)",
-              "trajectory": "trajectory (ruckig, per tick)", "ik": "ik (QP build + solve + FK, per tick)",
+              "plan": "new target: ruckig plan (per sample, in the live loop's slack)",
+              "trajectory": "trajectory (sampling the plan, per tick)", "ik": "ik (QP build + solve + FK, per tick)",
               "qp": "qp (IKResult.solve_time: proxsuite update + solve + checks)", "total": "total tick"}
     for r in results:
         for k, lab in labels.items():

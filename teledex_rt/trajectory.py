@@ -25,11 +25,12 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import time
 from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
-from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError
+from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
 
 from .config import TrajectorySpec
 
@@ -76,7 +77,10 @@ class CartesianTrajectory:
         self.dt = dt
         self._otg = Ruckig(6, dt)
         self._inp = InputParameter(6)
-        self._out = OutputParameter(6)
+        self._traj = Trajectory(6)  # ruckig's plan of the error to the frame, from the frame's origin
+        self._e = ([0.0] * 6, [0.0] * 6, [0.0] * 6)  # the error state at the state's time (ruckig's lists)
+        self._plan_result = Result.Finished
+        self._plan_time = 0.0  #: [s] computation time of the last plan (reported once, by the next step)
         inp = self._inp
         self._vmax = np.array([spec.max_velocity] * 3 + [spec.max_angular_velocity] * 3)
         self._amax = np.array([spec.max_acceleration] * 3 + [spec.max_angular_acceleration] * 3)
@@ -101,15 +105,21 @@ class CartesianTrajectory:
         self._tau = 0.0
         # the frame ruckig's error state is relative to (the parabola's state at the last re-framing)
         self._xF, self._vF, self._aF = np.zeros(6), np.zeros(6), np.zeros(6)
-        self._x = np.zeros(6)  # the state (coordinates about R_ref, their first and second rates)
-        self._dx = np.zeros(6)
-        self._ddx = np.zeros(6)
+        self._tauF = 0.0  #: line time of the frame's origin [s]
+        self._dirty = True  # the target (or R_ref) changed: re-frame before the next update
+        self._parabola = False
+        # the state (coordinates about R_ref, their first and second rates): ruckig's error state plus the
+        # frame, made absolute only where needed (a new target, a re-base); held here in between
+        self._x, self._dx, self._ddx = np.zeros(6), np.zeros(6), np.zeros(6)
+        self._fresh = True  # _x, _dx, _ddx hold the state (else: ruckig's input + the frame)
+        self._r_norm = 0.0  #: |rotation vector| of the state [rad]
         self.errors = 0
         self.ready = False
 
     # ------------------------------------------------------------------ the target
     def _coordinates(self) -> None:
         """The given target as a parabola in coordinates about R_ref (rates and accelerations clamped)."""
+        self._state()  # the state, made absolute before the target's time restarts
         p, R, v, w, a, al = self._target
         r = pin.log3(self._R_ref.T.dot(R))
         Jl = pin.Jlog3(pin.exp3(r))  # body angular rates -> rotation-vector rates
@@ -121,6 +131,10 @@ class CartesianTrajectory:
         acc[np.abs(acc) < _TINY_RATE] = 0.0
         self._x0, self._v0, self._a0 = np.concatenate([p, r]), rate, acc
         self._tau = 0.0
+        self._dirty = True
+        # a parabola's bounds change as it goes: ruckig is re-framed every tick; a line's do not (ruckig
+        # plans once per target, then samples its own trajectory)
+        self._parabola = bool(acc.any())
 
     def _frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The parabola's state at the state's time; its velocity kept inside the follow limits (where it
@@ -135,16 +149,27 @@ class CartesianTrajectory:
             a = np.where(out, 0.0, a)
         return x, v, a
 
-    def _on_frame(self) -> bool:
-        """The state is on the frame (to rounding) and the frame's next step keeps the velocity limit."""
-        xF, vF, aF = self._xF, self._vF, self._aF
-        return bool(np.abs(self._x - xF).max() < _TINY_POSITION and np.abs(self._dx - vF).max() < _TINY_RATE
-                    and np.abs(self._ddx - aF).max() < _TINY_RATE and np.all(np.abs(vF + aF * self.dt) <= self._vmax))
+    def _state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The state (x, dx, ddx) as absolute coordinates about R_ref."""
+        if not self._fresh:
+            e, de, dde = self._e
+            s = self._tau - self._tauF  # time on the frame
+            aF = self._aF
+            self._x = np.array(e) + self._xF + self._vF * s + (0.5 * s * s) * aF
+            self._dx = np.array(de) + self._vF + aF * s
+            self._ddx = np.array(dde) + aF
+            self._fresh = True
+        return self._x, self._dx, self._ddx
 
     def _reframe(self) -> None:
-        """Express the state as ruckig's error to the frame at the state's time."""
-        xF, vF, aF = self._xF, self._vF, self._aF
-        e, de, dde = self._x - xF, self._dx - vF, self._ddx - aF
+        """Express the state as ruckig's error to the frame at the state's time (the frame: the target's
+        state then, moving on at constant velocity, or acceleration, from there)."""
+        self._xF, self._vF, self._aF = xF, vF, aF = self._frame()
+        self._pF, self._vFdt = xF.copy(), vF * self.dt  # the line's position at the state's time; its step
+        self._tauF = self._tau
+        self._dirty = False
+        x, dx, ddx = self._state()
+        e, de, dde = x - xF, dx - vF, ddx - aF
         inp = self._inp
         # ruckig fails on denormal-sized values (e.g. 1e-19 rad/s left by a rotation at rest): snap them
         inp.current_position = np.where(np.abs(e) < _TINY_POSITION, 0.0, e).tolist()
@@ -156,6 +181,9 @@ class CartesianTrajectory:
         inp.max_velocity = (self._vmax - vF - margin).tolist()
         inp.min_acceleration = (-self._amax - aF).tolist()
         inp.max_acceleration = (self._amax - aF).tolist()
+        t0 = time.perf_counter()
+        self._plan_result = self._calculate()
+        self._plan_time = time.perf_counter() - t0
 
     def reset(self, position: np.ndarray, rotation: np.ndarray, twist: np.ndarray | None = None) -> None:
         """Start from this pose (and twist [m/s, rad/s], default rest), target = here, at rest."""
@@ -166,9 +194,12 @@ class CartesianTrajectory:
         self._x = np.concatenate([position, np.zeros(3)])
         self._dx = np.concatenate([tw[:3], rotation.T @ tw[3:]])
         self._ddx = np.zeros(6)
+        self._fresh = True
+        self._r_norm = 0.0
         z = np.zeros(3)
         self._target = (position.copy(), rotation.copy(), z, z, z, z)
         self._coordinates()
+        self._reframe()
         self.ready = True
 
     def set_target(self, position: np.ndarray, rotation: np.ndarray, velocity: np.ndarray | None = None,
@@ -184,6 +215,7 @@ class CartesianTrajectory:
                         z if angular_velocity is None else angular_velocity, z if acceleration is None else acceleration,
                         z if angular_acceleration is None else angular_acceleration)
         self._coordinates()
+        self._reframe()  # plan here, at sample rate: the ticks that follow only sample the plan
 
     def hold(self) -> None:
         """Brake to rest where the reference is (jerk-limited): the target becomes the current pose, at rest."""
@@ -191,11 +223,12 @@ class CartesianTrajectory:
         self.set_target(p, R)
 
     def current_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        x = self._x
+        x = self._state()[0]
         return x[:3].copy(), self._R_ref @ pin.exp3(x[3:])
 
     def _rebase(self) -> None:
-        r = self._x[3:]
+        self._state()
+        r = self._x[3:].copy()
         # new reference = current orientation; express the rotation-vector rate as the body
         # angular velocity (Jexp at r) and the acceleration approximately the same way
         Jr = pin.Jexp3(r)
@@ -210,55 +243,56 @@ class CartesianTrajectory:
                         v + a * tau, w + al * tau, a, al)
         self._coordinates()
 
-    def _update(self):
+    def _calculate(self):
         try:
-            return self._otg.update(self._inp, self._out)
+            return self._otg.calculate(self._inp, self._traj)
         except RuckigError as exc:  # the Python binding raises where C++ returns an error code
             log.debug("ruckig: %s", exc)
             return Result.Error
 
     def step(self) -> Reference:
-        """Advance one control period."""
-        if math.sqrt(self._x[3:].dot(self._x[3:])) >= REBASE_ANGLE:
+        """Advance one control period. Only samples ruckig's plan, except where the target or the frame
+        changed since the last step (the plan is made where the target is set: at sample rate)."""
+        if self._r_norm >= REBASE_ANGLE:
             self._rebase()
         dt = self.dt
-        ct = 0.0
-        self._xF, self._vF, self._aF = self._frame()
-        if self._on_frame():  # on the target: follow its parabola exactly, no need for ruckig
-            xF, vF, aF = self._xF, self._vF, self._aF
-            self._x = xF + vF * dt + (0.5 * dt * dt) * aF
-            self._dx = vF + aF * dt
-            self._ddx = aF.copy()
-            status = TrajectoryStatus.FINISHED
-        else:
+        if self._dirty or self._parabola:
             self._reframe()
-            out = self._out
-            res = self._update()
-            if res not in _OK:
-                self.errors += 1
-                log.warning("ruckig refused the input (%s): holding", res)
-                # brake: the target at rest where the state is (the next tick can succeed)
-                p, R = self.current_pose()
-                self.set_target(p, R)
-                self._xF, self._vF, self._aF = self._frame()
-                self._reframe()
-                res = self._update()
-                if res not in _OK:
-                    self._dx[:] = 0.0
-                    self._ddx[:] = 0.0
-                    return Reference(p, R, np.zeros(6), TrajectoryStatus.ERROR, 0.0)
-                status = TrajectoryStatus.ERROR
-            else:
-                status = TrajectoryStatus.WORKING if res == Result.Working else TrajectoryStatus.FINISHED
-            ct = out.calculation_duration * 1e-6 if out.new_calculation else 0.0
-            xF, vF, aF = self._xF, self._vF, self._aF  # the frame moves as a parabola within the tick
-            self._x = np.array(out.new_position) + xF + vF * dt + (0.5 * dt * dt) * aF
-            self._dx = np.array(out.new_velocity) + vF + aF * dt
-            self._ddx = np.array(out.new_acceleration) + aF
+        res = self._plan_result
+        status = TrajectoryStatus.WORKING
+        if res not in _OK:
+            self.errors += 1
+            log.warning("ruckig refused the input (%s): holding", res)
+            # brake: the target at rest where the state is (the next tick can succeed)
+            p, R = self.current_pose()
+            self.set_target(p, R)
+            if self._plan_result not in _OK:
+                self._state()
+                self._dx[:] = 0.0
+                self._ddx[:] = 0.0
+                self._plan_result = Result.Finished
+                self._dirty = True
+                return Reference(p, R, np.zeros(6), TrajectoryStatus.ERROR, 0.0)
+            status = TrajectoryStatus.ERROR
+        ct, self._plan_time = self._plan_time, 0.0
+        s_ = self._tau + dt - self._tauF  # time on the frame of the new state
+        self._e = e, de, _ = self._traj.at_time(s_)
+        self._fresh = False
         self._tau += dt
-        pos = self._x
-        twist = self._dx.copy()
+        if status is TrajectoryStatus.WORKING and s_ >= self._traj.duration:
+            status = TrajectoryStatus.FINISHED
+        pos = np.array(e)
+        twist = np.array(de)
+        if self._parabola:
+            aF = self._aF
+            pos += self._xF + self._vF * s_ + (0.5 * s_ * s_) * aF
+            twist += self._vF + aF * s_
+        else:
+            self._pF += self._vFdt  # the line's position, one tick on (cheaper than x + v s)
+            pos += self._pF
+            twist += self._vF
         r = pos[3:]
+        self._r_norm = math.hypot(r[0], r[1], r[2])
         R = self._R_ref.dot(pin.exp3(r))  # .dot: cheaper than @ on 3 x 3
         twist[3:] = R.dot(pin.Jexp3(r).dot(twist[3:]))  # rotation-vector rate -> base-frame angular velocity
-        return Reference(pos[:3].copy(), R, twist, status, ct)
+        return Reference(pos[:3], R, twist, status, ct)
