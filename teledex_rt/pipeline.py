@@ -215,13 +215,14 @@ class Pipeline:
         self.counters.engagements += 1
         log.info("tracking (anchored at t=%.3f s)", t)
 
-    def _set_target(self, t: float, est) -> None:
+    def _set_target(self, t: float, est, moving: bool = True) -> None:
         """The filter's estimate at time t [s] (a FilterUpdate or FilterEstimate) as the moving EE target
         of the trajectory, at the time of its current state (the last tick): the estimate extrapolated
         to that time (with its velocities and accelerations), then the mapping applied to it and to
         its extrapolations TARGET_STEP before and after, so the target's velocity comes out of the
         mapping itself, the workspace projection to all three (a target pressed onto a wall does not
-        move through it). The trajectory gets the target's velocity, not its acceleration: the
+        move through it). ``moving=False``: the pose alone, at rest. The trajectory gets the target's
+        velocity, not its acceleration: the
         filter's acceleration at 60 Hz is too noisy to chase at the jerk limit (measured with the
         feel suite: more wobble, and a spurious lead)."""
         h = TARGET_STEP
@@ -236,7 +237,10 @@ class Pipeline:
         v = (p2 - p0) * (0.5 / h)
         w = (pin.log3(R.T.dot(R2)) - pin.log3(R.T.dot(R0))) * (0.5 / h)  # body frame of R
         self._target = (p, R)
-        self.trajectory.set_target(p, R, v, w)
+        if moving:
+            self.trajectory.set_target(p, R, v, w)
+        else:
+            self.trajectory.set_target(p, R)
 
     # ------------------------------------------------------------------ inputs
     def on_event(self, event: LinkEvent) -> None:
@@ -324,6 +328,12 @@ class Pipeline:
         upd = self.filter.update(s.t, s.position, s.rotation)
         if upd.status == FilterStatus.GATED:
             self.counters.gated += 1
+            if self.status == Status.TRACKING and self.filter.initialized:
+                # a sample the filter does not believe: stop extrapolating the motion, brake to the
+                # pose predicted for now (when in doubt, hold still; a jump is confirmed or not next)
+                est = self.filter.predict(s.t)
+                if est is not None:
+                    self._set_target(s.t, est, moving=False)
             return
         self._last_accept_t = s.t
         if upd.status == FilterStatus.JUMP:

@@ -310,3 +310,35 @@ def test_operator_reanchor_press_reanchors_without_a_jump(tmp_path):
     assert pipe.counters.engagements == 2  # the deadman press, then the re-anchor
     steps = [np.linalg.norm(b.ee_pos - a.ee_pos) for a, b in zip(ticks, ticks[1:])]
     assert max(steps) < 0.8 / 500 + 1e-4
+
+
+def test_samples_the_filter_gates_stop_the_motion_instead_of_extrapolating_it():
+    """The phone moves at 0.3 m/s, then sends 0.15 s of wild outliers (gated, never agreeing, so
+    no jump is confirmed; stale_after is 0.2 s): the arm brakes where the hand last was believed to be
+    (within the braking distance), instead of running on along the last estimate's velocity (4.5 cm)."""
+    p0 = np.zeros(3)
+    items = [LinkEvent(0.0, "connect", "p", 1)]
+    t, seq = 0.01, 0
+    for button, dur in ((False, 0.1), (True, 1.0)):
+        for _ in range(int(dur * 60)):
+            if button:
+                p0 = p0 + np.array([0.0, -0.3 / 60, 0.0])  # down, away from the workspace walls
+            items.append(_sample(t, seq, 1, p0, np.eye(3), button=button))
+            t, seq = t + 1 / 60, seq + 1
+    t_bad = t
+    for k in range(9):  # outliers 20 cm either side, alternating: each gated, no two agree
+        items.append(_sample(t, seq, 1, p0 + np.array([0.2 if k % 2 else -0.2, 0.0, 0.0]), np.eye(3)))
+        t, seq = t + 1 / 60, seq + 1
+    pipe = pipeline("xarm7")
+    ticks = list(replay(items, pipe, tail=0.05))
+    assert pipe.counters.gated == 9 and pipe.counters.jumps == 0
+    at_bad = min((k for k in ticks if k.t >= t_bad), key=lambda k: k.t)
+    before = [k for k in ticks if t_bad - 0.1 <= k.t < t_bad]
+    assert np.linalg.norm(before[-1].ee_pos - before[0].ee_pos) / (before[-1].t - before[0].t) > 0.25  # moving
+    after = [k for k in ticks if t_bad <= k.t <= t]
+    travel = max(np.linalg.norm(k.ee_pos - at_bad.ee_pos) for k in after)
+    spec = pipe.config.trajectory
+    v = 0.3
+    braking = v * v / (2 * spec.max_acceleration) + v * spec.max_acceleration / spec.max_jerk  # [m], generous
+    assert travel < braking + 0.003
+    assert all(k.status == Status.TRACKING for k in after)  # braked, still tracking: not a hold
