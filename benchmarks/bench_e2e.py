@@ -47,7 +47,7 @@ print(json.dumps(sent))
 
 def _run(rate: float, n: int) -> dict:
     from teledex_rt.config import ControllerConfig
-    from teledex_rt.link import LinkConfig, LinkServer
+    from teledex_rt.link import LinkConfig, LinkServer, Sample
     from teledex_rt.loop import ControlLoop, LinkFeed
     from teledex_rt.pipeline import Pipeline
     from teledex_rt.sim import sim_robot
@@ -60,13 +60,14 @@ def _run(rate: float, n: int) -> dict:
     loop = ControlLoop(pipe, feed, robot, clock=link.now)
     pending: list[int] = []
     reflected: dict[int, float] = {}
-    orig = pipe.on_sample
+    orig = pipe.feed_many
 
-    def on_sample(s):
-        orig(s)
-        pending.append(s.seq)
+    def feed_many(items, flush=True):
+        items = list(items)
+        orig(items, flush)
+        pending.extend(s.seq for s in items if isinstance(s, Sample))
 
-    pipe.on_sample = on_sample
+    pipe.feed_many = feed_many
 
     def on_tick(tick):
         if pending:

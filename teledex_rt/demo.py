@@ -356,7 +356,7 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
             "retarget_us": (float(np.median(hand_times) * 1e6), float(np.percentile(hand_times, 99) * 1e6))
             if hand_times else (0.0, 0.0),
         }
-    s.files.append(_plot_arm(os.path.join(out_dir, "demo_arm.png"), rows, robot))
+    s.files.append(_plot_arm(os.path.join(out_dir, "demo_arm.png"), rows, robot, s.lag_ms))
     if frame is not None:
         from PIL import Image
 
@@ -367,7 +367,7 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
     return s
 
 
-def _plot_arm(path: str, rows: list, robot: str) -> str:
+def _plot_arm(path: str, rows: list, robot: str, lag_ms: float = math.nan) -> str:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -397,7 +397,8 @@ def _plot_arm(path: str, rows: list, robot: str) -> str:
         ax.set_ylabel(f"{'xyz'[k]} [m]")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=7, ncol=4)
-    axes[0].set_title(f"teledex-rt demo: bundled phone stream -> {robot} (base frame)")
+    lag = "" if not math.isfinite(lag_ms) else f"; added lag vs the phone {lag_ms:.1f} ms"
+    axes[0].set_title(f"teledex-rt demo: bundled phone stream -> {robot} (base frame{lag})")
     axes[-1].set_xlabel("trace time [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

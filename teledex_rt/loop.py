@@ -11,10 +11,11 @@ misses; samples arrive from the link thread through a bounded queue. The
 sample-rate work (the filter update, the mapping, the new trajectory target) is
 done in the period's slack, as samples arrive, never between a deadline and
 the command it owes: a tick computes and sends its command, then the loop waits
-for the next deadline, applying each sample the moment it arrives, until
-``guard`` before that deadline (a sample arriving later is applied right after
-the next command). Replay applies every sample before the first tick at or
-after its arrival.
+for the next deadline, filtering each sample the moment it arrives, until
+``guard`` before that deadline, and gives the trajectory the latest target then
+(a sample arriving later is applied right after the next command). Replay
+applies every sample before the first tick at or after its arrival, the same
+way (filtered one by one, the latest target given once per tick).
 """
 
 from __future__ import annotations
@@ -61,9 +62,12 @@ def replay(items: Iterable[Sample | LinkEvent], pipeline: Pipeline, robot=None, 
         t = t0 + k * dt
         if t > t_end:
             break
-        while i < len(items) and items[i].t <= t:
-            pipeline.feed(items[i])
-            i += 1
+        j = i
+        while j < len(items) and items[j].t <= t:
+            j += 1
+        if j > i:
+            pipeline.feed_many(items[i:j])
+            i = j
         tick = pipeline.tick(t)
         if robot is not None:
             robot.send_command(*tick.robot_command())
@@ -162,8 +166,8 @@ class ControlLoop:
                 left = deadline - self.guard - self.clock()
                 if left <= 0.0 or not self.feed.wait(left):
                     break
-                for it in self.feed.drain():
-                    self.pipeline.feed(it)
+                self.pipeline.feed_many(self.feed.drain(), flush=False)
+            self.pipeline.flush_target()  # one plan per period, for the latest sample, still in the slack
             now = self.clock()
             if deadline - now > self.spin:
                 time.sleep(deadline - now - self.spin)

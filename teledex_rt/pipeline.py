@@ -171,6 +171,7 @@ class Pipeline:
         self._last_sample_t: float | None = None
         self._last_predict_t = -math.inf
         self._t_tick: float | None = None  #: time of the last tick [s]: the trajectory's state is at it
+        self._pending = None  #: (t, estimate, moving) of the latest sample's target, not yet given
         self._jump_until: float | None = None
         self._target: tuple[np.ndarray, np.ndarray] | None = None
         self._enabled = False
@@ -201,6 +202,7 @@ class Pipeline:
         self.reason = reason
         self.mapping.release()
         self._target = None
+        self._pending = None
 
     def _engage(self, t: float) -> None:
         est = self.filter.predict(t)
@@ -210,6 +212,7 @@ class Pipeline:
         self.mapping.engage(est.position, est.rotation, ee.position, ee.rotation)
         self.trajectory.reset(ee.position, ee.rotation, ee.jacobian @ self.dq)
         self._target = (ee.position, ee.rotation)
+        self._pending = None
         self.status = Status.TRACKING
         self.reason = ""
         self.counters.engagements += 1
@@ -257,15 +260,32 @@ class Pipeline:
     def feed(self, item: Sample | LinkEvent | None) -> None:
         """One item of the link's stream, in arrival order: a sample or a connect/disconnect
         (None, a frame the link dropped, is ignored)."""
-        if isinstance(item, LinkEvent):
-            self.on_event(item)
-        elif item is not None:
-            self.on_sample(item)
+        self.feed_many((item,))
+
+    def feed_many(self, items, flush: bool = True) -> None:
+        """Items of the link's stream, in arrival order, that arrived before the same tick: each sample
+        goes through the filter and the supervisor; the trajectory is given the latest target once
+        (its plan costs tens of us: under a flood of frames, once per tick, not per frame).
+        ``flush=False``: keep that target for :meth:`flush_target` (the live loop applies samples as
+        they arrive and plans once before the deadline)."""
+        for item in items:
+            if isinstance(item, LinkEvent):
+                self.on_event(item)
+            elif item is not None:
+                self._on_sample(item)
+                self._operator(item)
+        if flush:
+            self.flush_target()
 
     def on_sample(self, s: Sample) -> None:
         """One accepted phone sample, in arrival order."""
-        self._on_sample(s)
-        self._operator(s)
+        self.feed_many((s,))
+
+    def flush_target(self) -> None:
+        """Give the trajectory the latest sample's target, if one is waiting (see :meth:`feed_many`)."""
+        pending, self._pending = self._pending, None
+        if pending is not None and self.status == Status.TRACKING:
+            self._set_target(*pending)
 
     def _apply_modes(self) -> None:
         m = self.modes
@@ -333,7 +353,7 @@ class Pipeline:
                 # pose predicted for now (when in doubt, hold still; a jump is confirmed or not next)
                 est = self.filter.predict(s.t)
                 if est is not None:
-                    self._set_target(s.t, est, moving=False)
+                    self._pending = (s.t, est, False)
             return
         self._last_accept_t = s.t
         if upd.status == FilterStatus.JUMP:
@@ -349,7 +369,7 @@ class Pipeline:
             if upd.status == FilterStatus.INIT:  # the filter restarted after a gap: re-anchor there
                 self._engage(s.t)
                 return
-            self._set_target(s.t, upd)
+            self._pending = (s.t, upd, True)
 
     # ------------------------------------------------------------------ the tick
     def _maybe_engage(self, t: float) -> None:

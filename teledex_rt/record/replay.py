@@ -117,9 +117,10 @@ def replay_episode(path: str | os.PathLike, episode: int) -> ReplayReport:
     j = 0
     try:
         for k in range(k0 + n):
+            j0 = j
             while j < len(items) and ptick[j] <= k:
-                pipe.feed(items[j])
                 j += 1
+            pipe.feed_many(items[j0:j])  # as the live loop did: the tick's items, one target
             tick = pipe.tick(float(tick_t[k]))
             robot.send_command(*tick.robot_command())
             if k < k0:

@@ -401,8 +401,8 @@ def run_offline(lines: Sequence[Line], pipeline: Pipeline, robot, recorder: Reco
             break
         start = i
         while i < len(lines) and lines[i][0] <= t:
-            pipeline.feed(items[i])
             i += 1
+        pipeline.feed_many(items[start:i])
         tick = pipeline.tick(t)
         robot.send_command(*tick.robot_command())
         if tick.target_pos is not None and hasattr(robot, "set_target"):
