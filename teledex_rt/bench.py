@@ -154,7 +154,9 @@ def _plots(out: Path, results: dict) -> list[str]:
             ax.plot(r["lag_ms"], r["tremor_cut"], "s", ms=8, label=f"teledex-rt {r['preset']} (whole pipeline)")
         ax.axvline(0.0, color="k", lw=0.5)
         ax.set_yscale("log")
+        ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))  # 1, 2, 5, 10, ...
         ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel("added lag behind the phone [ms] (negative: ahead)")
         ax.set_ylabel("tremor power cut, 7-12 Hz [x] (log)")
         ax.grid(alpha=0.3, which="both")
