@@ -97,3 +97,39 @@ def test_bundled_trace_is_a_realistic_session():
     assert fresh / (t[-1] - t[0]) == pytest.approx(20, rel=0.1)  # ~20 Hz detections
     steps = np.linalg.norm(np.diff([s.position for s in samples], axis=0), axis=1)
     assert steps.max() > 0.2  # the relocalisation jump
+
+
+@pytest.mark.parametrize("bad, says", [
+    (1e300, r"t\.jsonl:3: time t = 1e\+300 s; allowed: a number in \[0, 1e\+07\]"),
+    (-5.0, r"t\.jsonl:3: time t = -5\.0 s"),
+    ("back", r"t\.jsonl:11: time t = .* goes back 0\.1"),
+])
+def test_an_absurd_or_backwards_trace_time_is_a_one_line_error_not_an_endless_replay(tmp_path, bad, says):
+    """t = 1e300 made replay write without end (t0 + k dt == t0); a backwards jump was silently not fed."""
+    p = tmp_path / "t.jsonl"
+    write_trace(synthetic_stream(StreamSpec(duration=0.5, hand=False)), p)
+    lines = p.read_text().splitlines()
+    k = 10 if bad == "back" else 2
+    obj = json.loads(lines[k])
+    obj["t"] = json.loads(lines[k - 1])["t"] - 0.1 if bad == "back" else bad
+    lines[k] = json.dumps(obj)
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(TraceError, match=says):
+        list(read_trace(p))
+    from teledex_rt.record.session import read_trace_lines  # record --from-trace's reader: the same check
+
+    with pytest.raises(TraceError, match=says):
+        read_trace_lines(p)
+
+
+def test_a_stamp_a_hair_earlier_than_the_line_before_is_taken_as_simultaneous(tmp_path):
+    p = tmp_path / "t.jsonl"
+    write_trace(synthetic_stream(StreamSpec(duration=0.5, hand=False)), p)
+    lines = p.read_text().splitlines()
+    obj, prev = json.loads(lines[3]), json.loads(lines[2])
+    obj["t"] = prev["t"] - 0.0005
+    lines[3] = json.dumps(obj)
+    p.write_text("\n".join(lines) + "\n")
+    samples = list(read_trace(p))
+    assert samples[2].t == samples[1].t == prev["t"]
+    assert all(b.t >= a.t for a, b in zip(samples, samples[1:]))

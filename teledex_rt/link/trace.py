@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import threading
 from dataclasses import dataclass
@@ -105,6 +106,30 @@ class TraceWriter:
         self.close()
 
 
+#: [s] the largest trace time accepted (~115 days of server uptime): beyond it a file is corrupt, and
+#: ticks of 1 ms would lose their precision against the time itself
+MAX_TRACE_TIME = 1e7
+#: [s] a line stamped this much earlier than the line before is taken as simultaneous (stamps of two
+#: threads of the writer); more is an error
+TIME_TOLERANCE = 1e-3
+
+
+def checked_time(path: str, line: int, t, t_prev: float) -> float:
+    """A trace line's time [s], checked: in [0, MAX_TRACE_TIME] and not more than TIME_TOLERANCE before
+    ``t_prev`` (the line before); a hair earlier is returned as ``t_prev``. Raises TraceError naming the
+    file, the line, the value and what is allowed."""
+    v = float(t)
+    if not (math.isfinite(v) and 0.0 <= v <= MAX_TRACE_TIME):
+        raise TraceError(f"{path}:{line}: time t = {t!r} s; allowed: a number in [0, {MAX_TRACE_TIME:g}] "
+                         f"(seconds since the server started)")
+    if v < t_prev:
+        if v < t_prev - TIME_TOLERANCE:
+            raise TraceError(f"{path}:{line}: time t = {v!r} s goes back {t_prev - v:.6g} s from the line before; "
+                             f"allowed: not earlier than {t_prev!r} - {TIME_TOLERANCE:g} s (lines in arrival order)")
+        return t_prev  # a stamp a hair earlier than the line before: taken as simultaneous
+    return v
+
+
 class TraceReader:
     """Iterates a trace file's samples (and, with ``events=True``, its LinkEvents).
 
@@ -127,6 +152,7 @@ class TraceReader:
         peer = ""
         with open(self.path, encoding="utf-8") as f:
             lines = f.readlines()
+        t_prev = -math.inf
         for i, line in enumerate(lines, 1):
             if not line.strip():
                 continue
@@ -139,7 +165,7 @@ class TraceReader:
                     log.warning("%s: ignoring a truncated last line %d", self.path, i)
                     break
                 raise TraceError(f"{self.path}:{i}: {exc}") from None
-            t = float(obj["t"])
+            t = t_prev = checked_time(self.path, i, obj["t"], t_prev)
             if "event" in obj:
                 kind = obj["event"]
                 if kind == "connect":
@@ -181,7 +207,8 @@ def read_trace(path: str | os.PathLike, limits: WireLimits | None = None, events
         An iterable; iterate it again to replay again. Its ``drops`` counts what was dropped.
 
     Raises:
-        TraceError: the file is missing, or a line (other than a cut-off last one)
-            is not a trace event.
+        TraceError: the file is missing, a line (other than a cut-off last one) is not
+            a trace event, or its time is not in [0, MAX_TRACE_TIME] s or goes back more
+            than TIME_TOLERANCE from the line before (a hair earlier is taken as the same time).
     """
     return TraceReader(path, limits, events)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import math
 import os
 import threading
 from dataclasses import dataclass, field
@@ -99,9 +100,12 @@ def parse_lines(lines: Sequence[Line], limits: WireLimits | None = None) -> list
 
 def read_trace_lines(path: str | os.PathLike) -> list[Line]:
     """Every line of a trace file as (t, JSON text) (a cut-off last line is ignored)."""
+    from ..link.trace import checked_time
+
     out = []
     with open(path, encoding="utf-8") as f:
         raw = f.readlines()
+    t_prev = -math.inf
     for i, line in enumerate(raw, 1):
         if not line.strip():
             continue
@@ -114,6 +118,8 @@ def read_trace_lines(path: str | os.PathLike) -> list[Line]:
             from ..errors import TraceError
 
             raise TraceError(f"{path}:{i}: not a trace event") from None
+        t = t_prev = checked_time(os.fspath(path), i, t, t_prev)
+        obj["t"] = t
         out.append((t, _text(obj)))
     return out
 
