@@ -264,3 +264,17 @@ def test_flood_is_latest_wins_and_memory_flat(link, make_phone):
     assert s.seq == 3001 and s.position[0] == pytest.approx(3.0)
     grown = sum(d.size_diff for d in after.compare_to(before, "filename"))
     assert grown < 2_000_000  # 3000 frames did not pile up (~3 KB each would be 9 MB)
+
+
+def test_a_text_frame_that_is_not_utf8_is_counted_as_a_drop(link, make_phone):
+    """The WebSocket protocol closes such a connection (1007); the drop is counted, the server goes on."""
+    phone = make_phone(link.port)
+    phone.send(frame(1))
+    assert link.wait_for_sample(0, 2)
+    phone._ws.send(b'{"rotation": \xff\xfe}', text=True)  # a real client's raw text frame, invalid UTF-8
+    assert phone.wait_closed(3)
+    assert phone.close_code == 1007
+    assert wait_until(lambda: link.status().drops.get("not_json") == 1)
+    again = make_phone(link.port)
+    again.send(frame(2))
+    assert link.wait_for_sample(1, 2).conn == 2

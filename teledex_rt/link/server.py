@@ -523,6 +523,8 @@ class LinkServer:
         except ConnectionClosed as exc:
             if exc.sent is not None and exc.sent.code == 1009:
                 self.drops.count(DropReason.OVERSIZE, "frame over max_frame_bytes; connection closed", peer)
+            elif exc.sent is not None and exc.sent.code == 1007:  # the protocol's own close: not UTF-8
+                self.drops.count(DropReason.NOT_JSON, "a text frame that is not UTF-8; connection closed (1007)", peer)
             frame = exc.rcvd or exc.sent
             code = frame.code if frame is not None else 1006
         finally:
