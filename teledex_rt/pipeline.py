@@ -24,6 +24,7 @@ import numpy as np
 import pinocchio as pin
 
 from .config import ControllerConfig
+from .errors import ConfigError
 from .filter import FilterConfig, FilterStatus, PoseFilter
 from .ik import DiffIK, IKStatus, KinematicModel
 from .link.trace import LinkEvent
@@ -142,6 +143,13 @@ class Pipeline:
         self.rate = float(rate or config.rate)
         self.dt = 1.0 / self.rate
         self.model = KinematicModel(config.model, config.limits)
+        home_ee = self.model.kinematics(np.asarray(self.model.home, float)).position
+        ws = config.workspace
+        if np.any(home_ee < ws.min) or np.any(home_ee > ws.max):
+            # the first engagement would drive the arm into the box: refuse the file instead
+            raise ConfigError("workspace", f"min {np.round(ws.min, 4).tolist()}, max {np.round(ws.max, 4).tolist()}",
+                              f"a box that contains the EE position at home, {np.round(home_ee, 4).tolist()} m "
+                              f"(base frame): widen [workspace] or change [model] home")
         self.ik = DiffIK(self.model, config, self.dt)
         self.filter_config = filter_config or FilterConfig.load("default")
         self.trajectory = CartesianTrajectory(config.trajectory, self.dt)

@@ -342,3 +342,16 @@ def test_samples_the_filter_gates_stop_the_motion_instead_of_extrapolating_it():
     braking = v * v / (2 * spec.max_acceleration) + v * spec.max_acceleration / spec.max_jerk  # [m], generous
     assert travel < braking + 0.003
     assert all(k.status == Status.TRACKING for k in after)  # braked, still tracking: not a hold
+
+
+def test_a_workspace_box_that_leaves_out_home_is_refused_with_the_home_position(tmp_path):
+    """Such a controller used to be accepted, and the first deadman press drove the arm into the box."""
+    import re
+
+    text = open(ControllerConfig.load("xarm7").path).read()
+    text = re.sub(r"\nmin = \[[^\]]*\]", "\nmin = [0.40, -0.40, 0.08]", text, count=1)  # home EE x is 0.33
+    p = tmp_path / "box.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=r"workspace = .*min \[0\.4, -0\.4, 0\.08\].*contains the EE position at "
+                                          r"home, \[0\.3323"):
+        Pipeline(ControllerConfig.load(str(p)))
