@@ -334,3 +334,20 @@ def test_boundary_buzz_is_rate_limited():
     h2.on_tick(Tick(0.1, np.full(7, 2.97), np.zeros(7), inside, np.array([1.0, 0, 0, 0]), inside, Status.TRACKING,
                     "", False))
     assert len(got) == 5  # a joint 0.03 rad from its limit
+
+
+def test_a_client_sending_only_dropped_frames_does_not_grow_the_recorder_without_bound():
+    """Every dropped frame's line used to wait in memory (and go to the file) until an accepted one."""
+    from teledex_rt.record.session import MAX_PENDING_FRAMES, RecordingFeed
+
+    feed = RecordingFeed()
+    feed.event(0.0, "connect", "1.2.3.4:5")
+    junk = "{" + "x" * 3000
+    for k in range(20_000):
+        if k % 2:
+            feed.frame(0.001 * (k + 1), junk, None)  # not JSON: the link drops every one
+        else:  # JSON the link drops (no pose), its first key an "event", as a hostile client may send
+            feed.frame(0.001 * (k + 1), '{"event": "connect"}', {"event": "connect"})
+    assert len(feed._pending) == MAX_PENDING_FRAMES + 1  # the latest frames, and the connect event
+    assert feed.omitted == 20_000 - MAX_PENDING_FRAMES
+    assert '"event":"connect"' in feed._pending[0][1]

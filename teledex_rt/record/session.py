@@ -125,16 +125,25 @@ def read_trace_lines(path: str | os.PathLike) -> list[Line]:
 
 
 # ------------------------------------------------------------------------------------------- live tap
+#: dropped frames whose lines wait for the next accepted item (10 s of the app's 60 Hz)
+MAX_PENDING_FRAMES = 600
+
+
 class RecordingFeed(LinkFeed):
     """A :class:`LinkFeed` that also keeps, with each sample or event, its trace lines.
 
     It is both the link's capture (``frame``/``event``/``close``, called on the link thread where the
-    capture is) and a listener. Dropped frames' lines ride with the next accepted item.
+    capture is) and a listener. Dropped frames' lines ride with the next accepted item; at most
+    :data:`MAX_PENDING_FRAMES` of them (the latest) wait for one, so a client sending only frames the link
+    drops cannot grow the recorder's memory or file without bound (the ``--capture`` trace keeps them all;
+    :attr:`omitted` counts the ones left out). Events are always kept.
     """
 
     def __init__(self, capture: str | os.PathLike | None = None):
         super().__init__(maxlen=1 << 20)
         self._pending: list[Line] = []
+        self._pending_frames = 0
+        self.omitted = 0  #: dropped frames' lines left out of the recording (kept in the capture)
         self._writer = TraceWriter(capture) if capture else None
         self.lines: list[Line] = []  #: lines of the items applied before this tick (control thread)
         self.items: list = []  #: the samples and events applied before this tick
@@ -143,6 +152,14 @@ class RecordingFeed(LinkFeed):
     def frame(self, t: float, text, message) -> None:
         obj = frame_line(t, text, message)
         self._pending.append((t, _text(obj)))
+        self._pending_frames += 1
+        if self._pending_frames > MAX_PENDING_FRAMES:  # the oldest frame line goes (events stay)
+            for k, (_, line) in enumerate(self._pending):
+                if not line.split(",", 1)[1].startswith('"event"'):  # {"t":..,"event": : an event's line
+                    del self._pending[k]
+                    break
+            self._pending_frames -= 1
+            self.omitted += 1
         if self._writer is not None:
             self._writer.frame(t, text, message)
 
@@ -158,6 +175,7 @@ class RecordingFeed(LinkFeed):
     # listener (link thread)
     def _pair(self, item) -> None:
         lines, self._pending = self._pending, []
+        self._pending_frames = 0
         self._put((lines, item))
 
     def on_sample(self, sample: Sample) -> None:
