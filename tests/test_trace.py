@@ -133,3 +133,28 @@ def test_a_stamp_a_hair_earlier_than_the_line_before_is_taken_as_simultaneous(tm
     samples = list(read_trace(p))
     assert samples[2].t == samples[1].t == prev["t"]
     assert all(b.t >= a.t for a, b in zip(samples, samples[1:]))
+
+
+def test_deep_nesting_is_decided_alike_live_and_in_replay_and_never_takes_the_link_down(make_link, make_phone,
+                                                                                       tmp_path):
+    """An extra field nested ~980 deep raised RecursionError in the capture writer (the controlling
+    connection closed, 1011), and depths the live link dropped were accepted by read_trace."""
+    path = tmp_path / "deep.jsonl"
+    link = make_link(capture=str(path))
+    phone = make_phone(link.port)
+    depths = (3, 99, 100, 101, 500, 981, 985, 991, 2000)
+    for i, d in enumerate(depths):
+        text = json.dumps(frame(i))
+        phone.send(text[:-1] + ', "extra": ' + "[" * d + "]" * d + "}")  # a valid frame, one deep extra field
+        phone.send(frame(100 + i))  # a plain frame after each: the connection must still be up
+    assert link.wait_for_sample(len(depths) + 2 - 1, 5), link.status().drops
+    assert not phone.closed
+    live = [s.position[0] for s in (link.latest(),)]
+    st = link.status()
+    assert st.drops.get("not_json") == 7  # the frame's own object makes it one deeper: 100 and beyond
+    phone.close()
+    assert wait_until(lambda: not link.connected)
+    link.stop()
+    replayed = list(read_trace(path))
+    assert len(replayed) == st.accepted == len(depths) + 2  # every plain frame and the depths 3, 99
+    assert replayed[-1].position[0] == pytest.approx(live[0])

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import IO, Iterator
 
 from ..errors import TraceError
-from .wire import DropCounter, DropReason, FrameParser, Sample, WireLimits, decode_json
+from .wire import MAX_NESTING, DropCounter, DropReason, FrameParser, Sample, WireLimits, decode_json
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +83,7 @@ class TraceWriter:
             try:
                 self._write({"t": t, "msg": message})
                 return
-            except ValueError:  # holds inf (e.g. 1e400): keep the text instead
+            except (ValueError, RecursionError):  # holds inf (e.g. 1e400), or nests too deep: keep the text
                 pass
         self._write({"t": t, "raw": text[:RAW_KEEP], "truncated": len(text) > RAW_KEEP})
 
@@ -157,7 +157,7 @@ class TraceReader:
             if not line.strip():
                 continue
             try:
-                obj = decode_json(line)
+                obj = decode_json(line, MAX_NESTING + 1)  # a frame's object, one level into the line
                 if not isinstance(obj, dict) or not isinstance(obj.get("t"), (int, float)):
                     raise ValueError("not a trace event (an object with a numeric 't')")
             except ValueError as exc:

@@ -24,6 +24,7 @@ import enum
 import json
 import logging
 import math
+import re
 import threading
 import time
 from dataclasses import dataclass, field
@@ -183,15 +184,41 @@ def _reject_constant(name: str) -> float:
 _decoder = json.JSONDecoder(parse_constant=_reject_constant)
 
 
-def decode_json(text: str) -> object:
-    """Strict JSON decoding: NaN and Infinity literals are errors.
+#: The deepest nesting of arrays and objects accepted in a frame (the app's frames nest 3 deep). A fixed
+#: limit, checked before decoding, so the live link, a capture and a replay decide alike (Python's own
+#: limit depends on how deep the call stack already is: ~980 levels live were a RecursionError in the
+#: trace writer, while a replay accepted what the live link had dropped).
+MAX_NESTING = 100
+_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+_BRACKETS = re.compile(r"[\[\]{}]")
+
+
+def _nesting(text: str) -> int:
+    """The deepest nesting of [] and {} in a JSON text (strings skipped)."""
+    depth = deepest = 0
+    for c in _BRACKETS.findall(_STRING.sub("", text)):
+        if c in "[{":
+            depth += 1
+            if depth > deepest:
+                deepest = depth
+        else:
+            depth -= 1
+    return deepest
+
+
+def decode_json(text: str, max_nesting: int = MAX_NESTING) -> object:
+    """Strict JSON decoding: NaN and Infinity literals are errors, and so is nesting deeper than
+    ``max_nesting`` (:data:`MAX_NESTING` for a frame; the text is scanned for it only where it holds that
+    many brackets at all).
 
     Raises:
         ValueError: on anything that is not strict JSON (or nests too deeply).
     """
+    if isinstance(text, str) and text.count("[") + text.count("{") > max_nesting and _nesting(text) > max_nesting:
+        raise ValueError(f"JSON nested deeper than {max_nesting}")
     try:
         return _decoder.decode(text)
-    except RecursionError as exc:  # "[[[[...]]]]" nested deeper than Python's stack
+    except RecursionError as exc:  # not reached after the check above; kept as a guard
         raise ValueError("JSON nested too deeply") from exc
 
 

@@ -29,7 +29,7 @@ import numpy as np
 from .. import __version__ as _version
 from ..link.server import LinkConfig, LinkServer
 from ..link.trace import RAW_KEEP, LinkEvent, TraceWriter
-from ..link.wire import DropCounter, DropReason, FrameParser, Sample, WireLimits, decode_json
+from ..link.wire import MAX_NESTING, DropCounter, DropReason, FrameParser, Sample, WireLimits, decode_json
 from ..loop import LinkFeed
 from ..pipeline import Pipeline, Tick
 from .episodes import DemoFile, EpisodeLayout, RecordingError, TickRecord, sha256_file
@@ -51,7 +51,7 @@ def frame_line(t: float, text: str | bytes, message: object) -> dict:
         try:
             json.dumps(message, allow_nan=False)
             return {"t": t, "msg": message}
-        except ValueError:
+        except (ValueError, RecursionError):  # inf (1e400), or nested too deep: keep the text
             pass
     return {"t": t, "raw": text[:RAW_KEEP], "truncated": len(text) > RAW_KEEP}
 
@@ -78,7 +78,7 @@ def parse_lines(lines: Sequence[Line], limits: WireLimits | None = None) -> list
     conn, peer = 0, ""
     out: list = []
     for t, text in lines:
-        obj = decode_json(text)
+        obj = decode_json(text, MAX_NESTING + 1)
         t = float(obj["t"])
         item = None
         if "event" in obj:
@@ -110,7 +110,7 @@ def read_trace_lines(path: str | os.PathLike) -> list[Line]:
         if not line.strip():
             continue
         try:
-            obj = decode_json(line)
+            obj = decode_json(line, MAX_NESTING + 1)  # a frame's object, one level into the line
             t = float(obj["t"])
         except (ValueError, KeyError, TypeError):
             if i == len(raw) and not line.endswith("\n"):
