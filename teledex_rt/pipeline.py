@@ -47,8 +47,6 @@ class Status(str, enum.Enum):
 
 def rotation_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
-    import pinocchio as pin
-
     out = pin.Quaternion(R).coeffs()[_WXYZ]  # coeffs: x, y, z, w
     if out[0] < 0:
         np.negative(out, out=out)
@@ -233,25 +231,26 @@ class Pipeline:
         its extrapolations TARGET_STEP before and after, so the target's velocity comes out of the
         mapping itself, the workspace projection to all three (a target pressed onto a wall does not
         move through it). ``moving=False``: the pose alone, at rest. The trajectory gets the target's
-        velocity, not its acceleration: the
-        filter's acceleration at 60 Hz is too noisy to chase at the jerk limit (measured with the
-        feel suite: more wobble, and a spurious lead)."""
-        h = TARGET_STEP
+        velocity, not its acceleration: the filter's acceleration at 60 Hz is too noisy to chase at the
+        jerk limit (measured with the feel suite: more wobble, and a spurious lead)."""
         lead = self._t_tick - t if self._t_tick is not None else 0.0  # the state's time minus the pose's
-        mapped = []
-        for d in (lead - h, lead, lead + h):
+
+        def mapped(d: float) -> tuple[np.ndarray, np.ndarray]:
             p = est.position + d * est.velocity + (0.5 * d * d) * est.acceleration
             R = est.rotation.dot(pin.exp3(d * est.angular_velocity + (0.5 * d * d) * est.angular_acceleration))
             p, R = self.mapping.target(p, R)
-            mapped.append((self.ik.workspace.project(p), R))
-        (p0, R0), (p, R), (p2, R2) = mapped
+            return self.ik.workspace.project(p), R
+
+        p, R = mapped(lead)
+        self._target = (p, R)
+        if not moving:
+            self.trajectory.set_target(p, R)
+            return
+        h = TARGET_STEP
+        (p0, R0), (p2, R2) = mapped(lead - h), mapped(lead + h)
         v = (p2 - p0) * (0.5 / h)
         w = (pin.log3(R.T.dot(R2)) - pin.log3(R.T.dot(R0))) * (0.5 / h)  # body frame of R
-        self._target = (p, R)
-        if moving:
-            self.trajectory.set_target(p, R, v, w)
-        else:
-            self.trajectory.set_target(p, R)
+        self.trajectory.set_target(p, R, v, w)
 
     # ------------------------------------------------------------------ inputs
     def on_event(self, event: LinkEvent) -> None:
