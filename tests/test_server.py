@@ -278,3 +278,30 @@ def test_a_text_frame_that_is_not_utf8_is_counted_as_a_drop(link, make_phone):
     again = make_phone(link.port)
     again.send(frame(2))
     assert link.wait_for_sample(1, 2).conn == 2
+
+
+def test_a_controlling_phone_that_stops_reading_is_bounded_then_dropped_and_the_real_phone_gets_in(make_link):
+    """Tens of thousands of vibrate() to a phone that stopped reading used to queue ~5 KB each (memory
+    grew, the keepalive's ping waited behind them): the connection held control for good."""
+    import os
+
+    import psutil
+
+    from teledex_rt.link.phone import ScriptedPhone
+
+    link = make_link(ping_interval=1.0, ping_timeout=1.0)
+    with connect(f"ws://127.0.0.1:{link.port}/", max_queue=1, close_timeout=0.2) as stuck:  # reads 1, then stops
+        stuck.send(json.dumps(frame(1)))
+        assert link.wait_for_sample(0, 2)
+        rss0 = psutil.Process(os.getpid()).memory_info().rss
+        sent = sum(link.vibrate(0.05, 1.0, 1.0) for _ in range(30_000))
+        assert psutil.Process(os.getpid()).memory_info().rss - rss0 < 50e6  # not ~150 MB of queued sends
+        assert sent < 1000  # the rest dropped, at most MAX_PENDING_SENDS waiting at a time
+        assert wait_until(lambda: not link.connected, timeout=8.0), "the phone that does not read holds control"
+        assert link.status().sends_dropped == 30_000 - sent
+        real = ScriptedPhone(f"ws://127.0.0.1:{link.port}/").connect()
+        try:
+            real.send(frame(2))
+            assert wait_until(lambda: link.latest() is not None and link.latest().conn == 2, timeout=3.0)
+        finally:
+            real.close()

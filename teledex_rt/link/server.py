@@ -105,6 +105,12 @@ class LinkConfig:
         return [ipaddress.ip_network(a, strict=False) for a in self.allow]
 
 
+#: messages to the phone that may wait to go out at once (haptics: ~90 bytes each); more are dropped
+MAX_PENDING_SENDS = 16
+#: [s] a write to the controlling phone that does not drain within this drops the connection
+WRITE_TIMEOUT = 2.0
+
+
 @dataclass(frozen=True)
 class LinkStatus:
     """A consistent snapshot of the link, for the operator's status line.
@@ -123,6 +129,10 @@ class LinkStatus:
         observers: Observer connections open.
         refused: Connections refused so far (second phones, over the observer cap).
         connections: Controlling connections so far.
+        sends_dropped: Messages to the phone (haptics) not sent because MAX_PENDING_SENDS were
+            already waiting to go out (a phone that stops reading).
+        slow_readers: Controlling connections dropped because a write did not drain within
+            WRITE_TIMEOUT.
     """
 
     port: int
@@ -138,6 +148,8 @@ class LinkStatus:
     observers: int
     refused: int
     connections: int
+    sends_dropped: int = 0
+    slow_readers: int = 0
 
     def line(self) -> str:
         """One human line: ``peer 10.0.0.7:5123 | 59.9 fps | age 12 ms | drops: none | hand: yes``."""
@@ -189,6 +201,9 @@ class LinkServer:
         self._conn = 0
         self._observers: set[ServerConnection] = set()
         self._refused = 0
+        self._inflight = 0  # sends scheduled and not done (the controller's)
+        self._sends_dropped = 0
+        self._slow_readers = 0
         self._received = 0
         self._accepted = 0
         self._arrivals: collections.deque[float] = collections.deque(maxlen=4096)
@@ -327,31 +342,53 @@ class LinkServer:
                 observers=len(self._observers),
                 refused=self._refused,
                 connections=self._conn,
+                sends_dropped=self._sends_dropped,
+                slow_readers=self._slow_readers,
             )
 
     # ------------------------------------------------------------------ writing
     def send(self, obj: dict) -> bool:
         """Send a JSON object to the controlling phone (non-blocking, any thread).
 
+        At most MAX_PENDING_SENDS messages wait to go out: beyond, the message is dropped (and counted),
+        so a phone that stops reading cannot grow the server's memory. A write that does not drain within
+        WRITE_TIMEOUT drops that connection (logged with the peer): it frees control for a phone that reads.
+
         Returns:
-            False when no phone is in control (nothing sent).
+            False when no phone is in control, or the message was dropped (nothing sent).
         """
         loop = self._loop
         with self._lock:
             ws = self._controller
-        if ws is None or loop is None or not self.running:
-            return False
+            if ws is None or loop is None or not self.running:
+                return False
+            if self._inflight >= MAX_PENDING_SENDS:
+                self._sends_dropped += 1
+                return False
+            self._inflight += 1
+            peer = self._peer
         text = json.dumps(obj, allow_nan=False)
 
         async def _send() -> None:
             try:
-                await ws.send(text)
+                await asyncio.wait_for(ws.send(text), WRITE_TIMEOUT)
             except ConnectionClosed:
                 pass
+            except (asyncio.TimeoutError, TimeoutError):
+                with self._lock:
+                    self._slow_readers += 1
+                log.warning("dropped phone %s: it does not read, a write did not drain within %.1f s", peer,
+                            WRITE_TIMEOUT)
+                ws.transport.abort()
+            finally:
+                with self._lock:
+                    self._inflight -= 1
 
         try:
             asyncio.run_coroutine_threadsafe(_send(), loop)
         except RuntimeError:  # loop closing
+            with self._lock:
+                self._inflight -= 1
             return False
         return True
 
