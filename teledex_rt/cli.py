@@ -44,6 +44,10 @@ def _link_args(p: argparse.ArgumentParser) -> None:
                    help="only accept phones from this address or network (repeatable)")
     p.add_argument("--second-phone", choices=("refuse", "observe"), default="refuse",
                    help="a second phone while one is in control: refuse it, or keep it as an ignored observer")
+    p.add_argument("--reconnect-grace", type=float, default=3.0, metavar="S",
+                   help="after the phone's connection drops, only its address may take control for S s (default 3)")
+    p.add_argument("--takeover", action="append", default=[], metavar="ADDR",
+                   help="this address or network may take control during that grace anyway (repeatable)")
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -54,6 +58,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     cfg = LinkConfig(
         host=args.host, port=args.port, stale_after=args.stale_after, second_phone=args.second_phone,
         allow=tuple(args.allow), next_free_port=args.next_free_port, capture=args.capture,
+        reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover),
     )
     link = LinkServer(cfg)
     port = link.start()
@@ -193,7 +198,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     robot = sim_robot(pipe.config, pipe.dt)
     link = LinkServer(LinkConfig(host=args.host, port=args.port, stale_after=pipe.config.supervisor.stale_after,
                                  second_phone=args.second_phone, allow=tuple(args.allow),
-                                 next_free_port=args.next_free_port, capture=args.capture))
+                                 next_free_port=args.next_free_port, capture=args.capture,
+                                 reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover)))
     feed = link.add_listener(LinkFeed())
     port = link.start()
     print(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {args.host}:{port}")

@@ -305,3 +305,70 @@ def test_a_controlling_phone_that_stops_reading_is_bounded_then_dropped_and_the_
             assert wait_until(lambda: link.latest() is not None and link.latest().conn == 2, timeout=3.0)
         finally:
             real.close()
+
+
+def _from(host: str, port: int):
+    """A real WebSocket client whose connection comes from ``host`` (a loopback address of its own)."""
+    import socket
+
+    sock = socket.create_connection(("127.0.0.1", port), timeout=3, source_address=(host, 0))
+    return connect(f"ws://127.0.0.1:{port}/", sock=sock, close_timeout=0.2)
+
+
+def _drop(ws) -> None:
+    """The connection dies without a goodbye, as on a Wi-Fi blip (the server sees 1006)."""
+    import socket
+
+    ws.socket.shutdown(socket.SHUT_RDWR)
+    ws.socket.close()
+
+
+_SYNC_CONNECT = pytest.mark.filterwarnings("ignore:connect\\(\\) must be used as a context manager")
+
+
+@_SYNC_CONNECT
+def test_after_a_drop_only_the_phone_that_dropped_may_take_control_for_the_grace_period(make_link):
+    """A client polling the port used to take control every time the phone's Wi-Fi blinked."""
+    link = make_link(reconnect_grace=1.0)
+    phone = _from("127.0.0.1", link.port)
+    phone.send(json.dumps(frame(1)))
+    assert link.wait_for_sample(0, 2)
+    _drop(phone)
+    assert wait_until(lambda: not link.connected)
+    stranger = _from("127.0.0.2", link.port)
+    with pytest.raises(Exception):
+        stranger.recv(timeout=2)
+    assert stranger.close_code == 1008 and stranger.close_reason == "control is kept for the phone that just dropped"
+    back = _from("127.0.0.1", link.port)  # the phone itself, 0.5 s later: back in control
+    back.send(json.dumps(frame(2)))
+    assert wait_until(lambda: link.latest().conn == 2)
+    back.close()  # a clean goodbye (1000): no grace
+    assert wait_until(lambda: not link.connected)
+    other = _from("127.0.0.2", link.port)
+    other.send(json.dumps(frame(3)))
+    assert wait_until(lambda: link.latest().conn == 3)
+    other.close()
+
+
+@_SYNC_CONNECT
+def test_the_grace_ends_and_takeover_lets_a_named_device_in_at_once(make_link):
+    link = make_link(reconnect_grace=0.5, takeover=("127.0.0.3",))
+    phone = _from("127.0.0.1", link.port)
+    phone.send(json.dumps(frame(1)))
+    assert link.wait_for_sample(0, 2)
+    _drop(phone)
+    assert wait_until(lambda: not link.connected)
+    allowed = _from("127.0.0.3", link.port)  # named by the operator: in during the grace
+    allowed.send(json.dumps(frame(2)))
+    assert wait_until(lambda: link.latest().conn == 2)
+    _drop(allowed)
+    assert wait_until(lambda: not link.connected)
+    time.sleep(0.6)  # the grace (now kept for 127.0.0.3) is over: anyone may
+    late = _from("127.0.0.2", link.port)
+    late.send(json.dumps(frame(3)))
+    assert wait_until(lambda: link.latest().conn == 3)
+    late.close()
+    with pytest.raises(ConfigError, match="link.reconnect_grace"):
+        LinkConfig(reconnect_grace=-1.0)
+    with pytest.raises(ConfigError, match="link.takeover"):
+        LinkConfig(takeover=("not an address",))

@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 
 CLOSE_POLICY = 1008  #: RFC 6455 "policy violation": used to refuse a second phone
 REFUSE_REASON = "another phone is in control of this robot"
+GRACE_REASON = "control is kept for the phone that just dropped"
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,11 @@ class LinkConfig:
         ping_interval: Seconds [s] between server pings, in [0.5, 60]; a phone that
             stops answering within ``ping_timeout`` [s] is disconnected, freeing control.
         ping_timeout: See ``ping_interval``, in [0.5, 60].
+        reconnect_grace: After the controlling phone's connection drops (a Wi-Fi blip), only its
+            address may take control for this long [s], in [0, 600]; a connection from another address
+            is refused (1008, reason logged with the peer) unless it is in ``takeover``. 0: none.
+        takeover: Addresses or networks that may take control during the grace period anyway (the
+            operator's explicit permission for a second device).
         capture: Path of a trace file to write (None: no capture).
         limits: Frame validation limits.
     """
@@ -76,6 +82,8 @@ class LinkConfig:
     max_observers: int = 4
     ping_interval: float = 5.0
     ping_timeout: float = 5.0
+    reconnect_grace: float = 3.0
+    takeover: Sequence[str] = ()
     capture: str | os.PathLike | None = None
     limits: WireLimits = field(default_factory=WireLimits)
 
@@ -87,6 +95,14 @@ class LinkConfig:
         _check_range("link.stale_after", self.stale_after, 0.01, 10.0)
         _check_range("link.ping_interval", self.ping_interval, 0.5, 60.0)
         _check_range("link.ping_timeout", self.ping_timeout, 0.5, 60.0)
+        _check_range("link.reconnect_grace", self.reconnect_grace, 0.0, 600.0)
+        if isinstance(self.takeover, str):
+            object.__setattr__(self, "takeover", (self.takeover,))
+        for a in self.takeover:
+            try:
+                ipaddress.ip_network(a, strict=False)
+            except ValueError:
+                raise ConfigError("link.takeover", a, "IP addresses or networks like 192.168.1.23") from None
         if self.second_phone not in ("refuse", "observe"):
             raise ConfigError("link.second_phone", self.second_phone, '"refuse" or "observe"')
         if not isinstance(self.max_observers, int) or not 0 <= self.max_observers <= 16:
@@ -201,6 +217,8 @@ class LinkServer:
         self._conn = 0
         self._observers: set[ServerConnection] = set()
         self._refused = 0
+        self._grace: tuple[str, float] | None = None  # (address of the phone that dropped, until [s])
+        self._takeover = [ipaddress.ip_network(a, strict=False) for a in self.config.takeover]
         self._inflight = 0  # sends scheduled and not done (the controller's)
         self._sends_dropped = 0
         self._slow_readers = 0
@@ -526,11 +544,32 @@ class LinkServer:
         host, port = addr[0], addr[1]
         return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
 
+    def _reserved(self, host: str) -> float:
+        """Seconds of grace left during which ``host`` may not take control (0: it may)."""
+        if self._grace is None:
+            return 0.0
+        last, until = self._grace
+        left = until - self.now()
+        if left <= 0.0 or host == last:
+            return 0.0
+        try:
+            ip = ipaddress.ip_address(host)
+        except ValueError:
+            return left
+        return 0.0 if any(ip in n for n in self._takeover) else left
+
     async def _handle(self, ws: ServerConnection) -> None:
         peer = self._peer_of(ws)
+        host = str(ws.remote_address[0])
         with self._lock:
             take = self._controller is None
-            if take:
+            reserved = self._reserved(host) if take else 0.0
+            if reserved > 0.0:
+                self._refused += 1
+                conn = -2
+                take = False
+            elif take:
+                self._grace = None
                 self._controller = ws
                 self._conn += 1
                 conn = self._conn
@@ -541,6 +580,10 @@ class LinkServer:
             else:
                 self._refused += 1
                 conn = -1
+        if conn == -2:
+            log.warning("refused %s: %s (%.1f s left; allow it with takeover)", peer, GRACE_REASON, reserved)
+            await ws.close(CLOSE_POLICY, GRACE_REASON)
+            return
         if conn == -1:
             log.warning("refused %s: %s", peer, REFUSE_REASON)
             await ws.close(CLOSE_POLICY, REFUSE_REASON)
@@ -571,6 +614,9 @@ class LinkServer:
                 self._controller = None
                 self._peer = ""
                 was_stale, self._stale = self._stale, True
+                # not a clean goodbye (a Wi-Fi blip, a timeout): keep its place for the grace; a goodbye frees it
+                ok = code == 1000 or self.config.reconnect_grace <= 0.0
+                self._grace = None if ok else (host, self.now() + self.config.reconnect_grace)
             t = self.now()
             for tap in self._tapped():
                 tap.event(t, "disconnect", peer, code)

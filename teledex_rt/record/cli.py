@@ -98,7 +98,9 @@ def cmd_record(args: argparse.Namespace) -> int:
     link = RecordingLinkServer(LinkConfig(host=args.host, port=args.port,
                                           stale_after=pipe.config.supervisor.stale_after,
                                           second_phone=args.second_phone, allow=tuple(args.allow),
-                                          next_free_port=args.next_free_port), feed)
+                                          next_free_port=args.next_free_port,
+                                          reconnect_grace=args.reconnect_grace,
+                                          takeover=tuple(args.takeover)), feed)
     keyboard = KeyboardInput() if settings.keyboard else None
     rec = Recorder(pipe, robot, demo, settings, task=args.task, vibrate=link.vibrate, cameras=cameras,
                    keyboard=keyboard, script=script, notify=_say)
