@@ -261,6 +261,7 @@ class LinkServer:
         """
         if self.running:
             raise LinkError("the link is already running; call stop() first")
+        self._grace = None  # a fresh start keeps no place for a phone of the last run
         if self.config.capture is not None:
             self._capture = TraceWriter(self.config.capture)
         ready = threading.Event()
@@ -615,7 +616,7 @@ class LinkServer:
                 self._peer = ""
                 was_stale, self._stale = self._stale, True
                 # not a clean goodbye (a Wi-Fi blip, a timeout): keep its place for the grace; a goodbye frees it
-                ok = code == 1000 or self.config.reconnect_grace <= 0.0
+                ok = code in (1000, 1001) or self.config.reconnect_grace <= 0.0  # 1001: we are stopping
                 self._grace = None if ok else (host, self.now() + self.config.reconnect_grace)
             t = self.now()
             for tap in self._tapped():
