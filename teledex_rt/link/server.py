@@ -96,29 +96,33 @@ class LinkConfig:
         _check_range("link.ping_interval", self.ping_interval, 0.5, 60.0)
         _check_range("link.ping_timeout", self.ping_timeout, 0.5, 60.0)
         _check_range("link.reconnect_grace", self.reconnect_grace, 0.0, 600.0)
-        if isinstance(self.takeover, str):
-            object.__setattr__(self, "takeover", (self.takeover,))
-        for a in self.takeover:
-            try:
-                ipaddress.ip_network(a, strict=False)
-            except ValueError:
-                raise ConfigError("link.takeover", a, "IP addresses or networks like 192.168.1.23") from None
+        self._addresses("takeover", "192.168.1.23")
         if self.second_phone not in ("refuse", "observe"):
             raise ConfigError("link.second_phone", self.second_phone, '"refuse" or "observe"')
         if not isinstance(self.max_observers, int) or not 0 <= self.max_observers <= 16:
             raise ConfigError("link.max_observers", self.max_observers, "an integer in [0, 16]")
-        if isinstance(self.allow, str):
-            object.__setattr__(self, "allow", (self.allow,))
+        self._addresses("allow", "192.168.1.0/24")
         if isinstance(self.origins, str):
             object.__setattr__(self, "origins", (self.origins,))
-        for a in self.allow:
+
+    def _addresses(self, name: str, example: str) -> None:
+        """The address list ``name`` as a tuple (one string allowed), every entry an IP address or network."""
+        values = getattr(self, name)
+        if isinstance(values, str):
+            values = (values,)
+            object.__setattr__(self, name, values)
+        for a in values:
             try:
                 ipaddress.ip_network(a, strict=False)
             except ValueError:
-                raise ConfigError("link.allow", a, "IP addresses or networks like 192.168.1.0/24") from None
+                raise ConfigError(f"link.{name}", a, f"IP addresses or networks like {example}") from None
+
+    def networks(self, name: str) -> list[ipaddress.IPv4Network | ipaddress.IPv6Network]:
+        """The address list ``name`` ("allow", "takeover") as networks."""
+        return [ipaddress.ip_network(a, strict=False) for a in getattr(self, name)]
 
     def allowed_networks(self) -> list[ipaddress.IPv4Network | ipaddress.IPv6Network]:
-        return [ipaddress.ip_network(a, strict=False) for a in self.allow]
+        return self.networks("allow")
 
 
 #: messages to the phone that may wait to go out at once (haptics: ~90 bytes each); more are dropped
@@ -218,7 +222,7 @@ class LinkServer:
         self._observers: set[ServerConnection] = set()
         self._refused = 0
         self._grace: tuple[str, float] | None = None  # (address of the phone that dropped, until [s])
-        self._takeover = [ipaddress.ip_network(a, strict=False) for a in self.config.takeover]
+        self._takeover = self.config.networks("takeover")
         self._inflight = 0  # sends scheduled and not done (the controller's)
         self._sends_dropped = 0
         self._slow_readers = 0
