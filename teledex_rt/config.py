@@ -202,6 +202,7 @@ class LimitSpec:
     velocity: np.ndarray | None  #: [rad/s] (None: URDF velocity times velocity_scale)
     velocity_scale: float  #: fraction of the URDF velocity limit used when velocity is not given
     acceleration: np.ndarray  #: [rad/s^2]
+    jerk: np.ndarray | None = None  #: [rad/s^3] (None: not limited; a real arm that checks it needs it)
 
 
 @dataclass(frozen=True)
@@ -360,6 +361,7 @@ class ControllerConfig:
             velocity=t.vector("velocity", None, n, 1e-3, 50.0, "rad/s"),
             velocity_scale=t.number("velocity_scale", 0.5, 0.01, 1.0),
             acceleration=t.vector("acceleration", 10.0, n, 1e-2, 1000.0, "rad/s^2"),
+            jerk=t.vector("jerk", None, n, 1.0, 1e6, "rad/s^3"),
         )
         t.finish()
 

@@ -156,6 +156,8 @@ class KinematicModel:
                 raise ConfigError("limits.velocity", vel.tolist(), "positive limits (the URDF has none: set them)")
         self.velocity = _readonly(vel)
         self.acceleration = _readonly(limits.acceleration.copy())
+        #: joint jerk limits [rad/s^3], or None (not limited)
+        self.jerk = None if limits.jerk is None else _readonly(limits.jerk.copy())
         home = spec.home
         if home is None:
             home = np.clip(np.zeros(self.n), self.lower, self.upper)
@@ -218,11 +220,13 @@ class Configuration(NamedTuple):
         q: Joint positions (n,) [rad].
         dq: Joint velocities of the previous tick (n,) [rad/s].
         ee: EE kinematics at q.
+        ddq: Joint accelerations of the previous tick (n,) [rad/s^2] (None: at rest; the jerk limit's).
     """
 
     q: np.ndarray
     dq: np.ndarray
     ee: EEKinematics
+    ddq: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -406,17 +410,36 @@ class JointVelocityLimit(Limit):
 
 
 class JointAccelerationLimit(Limit):
-    """|dq - dq_prev| <= a_max dt."""
+    """|dq - dq_prev| <= a_max dt, and with a jerk limit j_max also
+    |(dq - dq_prev) / dt - ddq_prev| <= j_max dt (a real arm such as a Franka aborts a motion whose
+    commanded jerk exceeds its limit).
 
-    def __init__(self, acceleration: np.ndarray):
+    Raises:
+        ConfigError: a non-positive or non-finite acceleration or jerk limit.
+    """
+
+    def __init__(self, acceleration: np.ndarray, jerk: np.ndarray | None = None):
+        for name, v in (("limits.acceleration", acceleration), ("limits.jerk", jerk)):
+            if v is not None and not (np.all(np.isfinite(v)) and np.all(np.asarray(v) > 0)):
+                raise ConfigError(name, np.asarray(v).tolist(), "positive finite numbers")
         self.acceleration = acceleration
-        self._dt, self._step = None, None
+        self.jerk = jerk
+        self._dt, self._step, self._jstep = None, None, None
 
-    def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
+    def window(self, ddq: np.ndarray | None, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds on dq - dq_prev [rad/s] this tick, given the previous tick's acceleration ``ddq``."""
         if dt != self._dt:
             self._dt, self._step = dt, self.acceleration * dt
-        d = self._step
-        return Inequalities(None, configuration.dq - d, configuration.dq + d)
+            self._jstep = None if self.jerk is None else self.jerk * dt * dt
+            self._neg = -self._step
+        if self.jerk is None:
+            return self._neg, self._step
+        a = np.zeros_like(self._step) if ddq is None else ddq * dt
+        return np.maximum(self._neg, a - self._jstep), np.minimum(self._step, a + self._jstep)
+
+    def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> Inequalities:
+        lo, hi = self.window(configuration.ddq, dt)
+        return Inequalities(None, configuration.dq + lo, configuration.dq + hi)
 
 
 class JointPositionLimit(Limit):
@@ -572,7 +595,7 @@ class DiffIK:
         self.workspace = WorkspaceLimit(config.workspace)
         self.box_limits: tuple[Limit, ...] = (
             JointVelocityLimit(model.velocity),
-            JointAccelerationLimit(model.acceleration),
+            JointAccelerationLimit(model.acceleration, model.jerk),
             JointPositionLimit(model.lower, model.upper, model.acceleration),
         )
         n = model.n
@@ -633,9 +656,14 @@ class DiffIK:
         s.initial_guess = self._proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         s.verbose = False
         self._initialized = False
+        self._dq_prev: np.ndarray | None = None  #: the dq of the previous step (its acceleration: the jerk limit)
 
-    def configuration(self, q: np.ndarray, dq: np.ndarray) -> Configuration:
-        return Configuration(q, dq, self.model.kinematics(q))
+    def configuration(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None = None) -> Configuration:
+        return Configuration(q, dq, self.model.kinematics(q), ddq)
+
+    def previous_acceleration(self, dq: np.ndarray) -> np.ndarray | None:
+        """The joint acceleration [rad/s^2] that brought the previous step to ``dq`` (None after reset)."""
+        return None if self._dq_prev is None else (dq - self._dq_prev) * (1.0 / self.dt)
 
     def _box(self, configuration: Configuration) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on dq: the intersection of the three joint limits (``box_limits``).
@@ -677,14 +705,16 @@ class DiffIK:
 
     def _assemble(self, configuration: Configuration, tracking: bool) -> None:
         """The compiled QP assembly into the solver buffers."""
-        self._assemble_at(configuration.q, configuration.dq, configuration.ee, tracking)
+        self._assemble_at(configuration.q, configuration.dq, configuration.ee, tracking, configuration.ddq)
 
-    def _assemble_at(self, q: np.ndarray, dq: np.ndarray, ee: EEKinematics, tracking: bool) -> None:
+    def _assemble_at(self, q: np.ndarray, dq: np.ndarray, ee: EEKinematics, tracking: bool,
+                     ddq: np.ndarray | None) -> None:
         # the tasks' fields read directly (same module): their properties cost ~50 ns each here
         ft, pt = self.frame_task, self.posture_task
         rot_err = pin.log3(ft._R.dot(ee.rotation.T)) if tracking else self._zero3  # .dot: 0.4 us less than @
+        dv_lo, dv_hi = self.box_limits[1].window(ddq, self.dt)
         ik_kernel.assemble(
-            ee.jacobian, ee.position, rot_err, ft._p, ft._ff, ft.gain, q, dq, tracking,
+            ee.jacobian, ee.position, rot_err, ft._p, ft._ff, ft.gain, q, dq, dv_lo, dv_hi, tracking,
             ft._weight, pt._weight, pt._gain, pt._home, self.damping,
             self.dt * self.hold_deceleration, self.workspace.brake, self._const, self._out)
 
@@ -699,7 +729,9 @@ class DiffIK:
     def step(self, q: np.ndarray, dq: np.ndarray, tracking: bool = True) -> IKResult:
         """One QP; the frame task's target must be set before. Never raises, never NaN."""
         t0 = time.perf_counter()
-        self._assemble_at(q, dq, self.model.kinematics(q), tracking)
+        ddq = None if self.model.jerk is None else self.previous_acceleration(dq)
+        self._dq_prev = dq.copy() if self.model.jerk is not None else None
+        self._assemble_at(q, dq, self.model.kinematics(q), tracking, ddq)
         lb, ub = self._lb, self._ub
         t1 = time.perf_counter()
         x = None

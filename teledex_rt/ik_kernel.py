@@ -33,7 +33,7 @@ _f8 = types.float64
 _IN1, _IN2 = types.Array(_f8, 1, "A", readonly=True), types.Array(_f8, 2, "A", readonly=True)
 _CONST = types.Array(_f8, 1, "C", readonly=True)
 _OUT1 = types.Array(_f8, 1, "C")
-_ASSEMBLE = types.void(_IN2, _IN1, _IN1, _IN1, _IN1, _f8, _IN1, _IN1, types.boolean,
+_ASSEMBLE = types.void(_IN2, _IN1, _IN1, _IN1, _IN1, _f8, _IN1, _IN1, _IN1, _IN1, types.boolean,
                         _IN1, _IN1, _f8, _IN1, _f8, _f8, _f8, _CONST, _OUT1)
 _INTEGRATE = types.boolean(_IN1, _IN1, _IN1, _IN1, _f8, _CONST, _OUT1, _OUT1)
 
@@ -72,7 +72,7 @@ def _compiled(signature):
 
 
 @_compiled(_ASSEMBLE)
-def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
+def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, dv_lo, dv_hi, tracking,
              w6, wp, posture_gain, home, damping, hold_step, brake, const, out):  # pragma: no cover - compiled (its Python source is tested through numba)
     """Fill the QP ``min 1/2 x^T H x + g^T x, l <= C x <= u`` of one tick.
 
@@ -80,6 +80,8 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
         J: (6, n) EE Jacobian, base frame [m/rad, rad/rad]. p: (3,) EE position [m].
         rot_err: (3,) log3(R_target R^T) [rad]. target_p: (3,) [m]. feedforward: (6,) [m/s, rad/s].
         gain: Frame-task feedback gain [1/s]. q, dq: (n,) state [rad, rad/s].
+        dv_lo, dv_hi: (n,) bounds on the velocity change this tick [rad/s]: -/+ acceleration * dt,
+            narrowed by the jerk limit around the previous tick's acceleration where there is one.
         tracking: False: H = I, g = 0 and the gentler box of ``hold_step`` (brake to rest).
         w6: (6,) frame-task weights. wp: (n,) posture weights. posture_gain: [1/s].
         home: (n,) posture target [rad]. damping: weight of || dq ||^2.
@@ -100,7 +102,7 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
     """
     n = q.shape[0]
     inv_dt, lim = const[0], const[1:1 + 5 * n].reshape((5, n))
-    upper, lower, acc, vel, adt = lim[0], lim[1], lim[2], lim[3], lim[4]
+    upper, lower, acc, vel = lim[0], lim[1], lim[2], lim[3]
     ws = const[1 + 5 * n:].reshape((-1, 4))
     m = ws.shape[0] - 3  # workspace rows: 3 box axes + k half-spaces
     rows = m + n
@@ -142,8 +144,8 @@ def assemble(J, p, rot_err, target_p, feedforward, gain, q, dq, tracking,
         d_dn = max(q[i] - lower[i], 0.0)
         w_up = min(math.sqrt(acc[i] * d_up), d_up * inv_dt, vel[i])
         w_dn = min(math.sqrt(acc[i] * d_dn), d_dn * inv_dt, vel[i])
-        a_up = dq[i] + adt[i]
-        a_dn = -dq[i] + adt[i]
+        a_up = dq[i] + dv_hi[i]
+        a_dn = -dq[i] - dv_lo[i]
         hi = min(w_up, a_up)
         lo = -min(w_dn, a_dn)
         if lo > hi:

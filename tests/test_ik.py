@@ -359,3 +359,58 @@ def test_the_kernels_still_build_where_numba_has_nowhere_to_cache():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["[0.5,", "0.5]", "True"]
+
+
+def _jerk_run(cfg, model, steps=600):
+    """The IK chasing targets that jump between two far poses every 50 ticks; returns the joint
+    jerk of its commands [rad/s^3] (max over joints and ticks)."""
+    dt = 1 / cfg.rate
+    ik = DiffIK(model, cfg, dt)
+    p0, R0 = model.fk(model.home)
+    q, dq, qs = model.home.copy(), np.zeros(model.n), []
+    for k in range(steps):
+        off = np.array([0.15, -0.15, 0.1]) if (k // 50) % 2 else np.array([-0.1, 0.15, -0.1])
+        ik.frame_task.set_target(p0 + off, R0)
+        res = ik.step(q, dq, tracking=(k % 170) < 150)  # and brake to rest now and then
+        q, dq = res.q, res.dq
+        qs.append(q)
+    v = np.diff(np.array(qs), axis=0) / dt
+    a = np.diff(v, axis=0) / dt
+    return np.abs(np.diff(a, axis=0) / dt).max()
+
+
+def test_a_jerk_limit_bounds_the_joint_jerk_of_every_command():
+    """fr3.toml sets [limits] jerk (a Franka aborts a motion over its 5000 rad/s^3): the commands
+    respect it exactly, in tracking and braking; the same controller without it does not."""
+    import dataclasses
+
+    cfg = ControllerConfig.load("fr3")
+    model = KinematicModel(cfg.model, cfg.limits)
+    assert _jerk_run(cfg, model) <= 4000.0 * (1 + 1e-9)
+    free = dataclasses.replace(cfg.limits, jerk=None)
+    assert _jerk_run(cfg, KinematicModel(cfg.model, free)) > 6000.0
+
+
+def test_the_jerk_window_is_the_same_in_the_definition_and_the_compiled_path():
+    cfg = ControllerConfig.load("fr3")
+    model = KinematicModel(cfg.model, cfg.limits)
+    ik = DiffIK(model, cfg, 1 / cfg.rate)
+    rng = np.random.default_rng(5)
+    p, R = model.fk(model.home)
+    ik.frame_task.set_target(p + 0.05, R)
+    for _ in range(5):
+        q = model.home + rng.normal(scale=0.1, size=model.n)
+        c = ik.configuration(q, rng.normal(scale=0.3, size=model.n), rng.normal(scale=4.0, size=model.n))
+        for tracking in (True, False):
+            a, b = ik.problem(c, tracking), ik.compiled_problem(c, tracking)
+            np.testing.assert_allclose(a.lb, b.lb, atol=1e-12)
+            np.testing.assert_allclose(a.ub, b.ub, atol=1e-12)
+
+
+def test_acceleration_and_jerk_limits_are_checked_at_construction():
+    from teledex_rt.ik import JointAccelerationLimit
+
+    with pytest.raises(ConfigError, match="limits.jerk"):
+        JointAccelerationLimit(np.ones(3), np.array([1.0, -1.0, 1.0]))
+    with pytest.raises(ConfigError, match="limits.acceleration"):
+        JointAccelerationLimit(np.array([1.0, np.nan, 1.0]))
