@@ -11,6 +11,8 @@
     teledex-rt bench [--quick] [--out DIR] [--check BASELINE.json]  latency and jitter benchmarks
     teledex-rt hardware build [--preset P] --out DIR                 the printable wrist mount: STL/STEP, guide, t_ph.toml
     teledex-rt trace FILE.jsonl                                      what a trace holds
+    teledex-rt run --robot fr3 --driver franka --host ROBOT [--trace T] [--out TICKS.jsonl] [--dry-run]
+                                                                     phone (or a trace, real time) -> a real arm
 """
 
 from __future__ import annotations
@@ -35,8 +37,8 @@ def _setup_logging(verbose: int) -> None:
         logging.getLogger("websockets").setLevel(logging.WARNING)
 
 
-def _link_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--host", default="0.0.0.0", help="bind address (default: every IPv4 interface)")
+def _link_args(p: argparse.ArgumentParser, host_flag: str = "--host") -> None:
+    p.add_argument(host_flag, dest=host_flag.lstrip("-"), default="0.0.0.0", help="bind address (default: every IPv4 interface)")
     p.add_argument("--port", type=int, default=8888, help="TCP port (default 8888, as the app expects)")
     p.add_argument("--next-free-port", action="store_true", help="if the port is busy, take the next free one")
     p.add_argument("--stale-after", type=float, default=0.2, help="gap [s] after which the stream is stale")
@@ -302,7 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="every latency/jitter benchmark: results.json, report.md, plots")
     b.add_argument("--quick", action="store_true", help="short run (CI, under a minute)")
     b.add_argument("--out", default="bench-out", help="output folder")
-    b.add_argument("--suite", action="append", help="only these suites (repeatable): link e2e loop arm hand feel")
+    b.add_argument("--suite", action="append", help="only these suites (repeatable): link e2e loop arm hand feel franka")
     b.add_argument("--check", metavar="BASELINE.json", help="fail when a ratio regressed past the baseline's margin")
     b.set_defaults(func=cmd_bench)
 
@@ -315,6 +317,10 @@ def build_parser() -> argparse.ArgumentParser:
     from .hardware.cli import add_cli as add_hardware_parser
 
     add_hardware_parser(sub)
+
+    from .run import add_run_parser
+
+    add_run_parser(sub)
 
     t = sub.add_parser("trace", help="summarise a trace file")
     t.add_argument("trace")

@@ -16,11 +16,21 @@ for the next deadline, filtering each sample the moment it arrives, until
 (a sample arriving later is applied right after the next command). Replay
 applies every sample before the first tick at or after its arrival, the same
 way (filtered one by one, the latest target given once per tick).
+
+A robot that sets the clock (``robot.clocked``: a Franka's 1 kHz) replaces the
+sleep: each period ends in ``robot.wait_cycle()``, which returns at the robot's
+next cycle with its measured state, and the command follows at once. The
+pipeline starts from that measured state. A fault the robot reports halts the
+pipeline (hold, the reason shown) until the operator presses the enable input
+again, which runs the robot's recovery; a robot that is gone ends the run
+(:class:`~teledex_rt.robot.base.RobotError`). Stopping (Ctrl-C, ``duration``)
+brakes to rest first, then returns.
 """
 
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 import threading
 import time
@@ -117,19 +127,72 @@ class LinkFeed(LinkListener):
         return items
 
 
+class TraceFeed(LinkFeed):
+    """A recorded trace played in real time as if it came from the link: each item is put at its
+    trace time (shifted to start at :meth:`start`) on ``clock``, with its time re-stamped on it."""
+
+    def __init__(self, items: Iterable[Sample | LinkEvent], clock: Callable[[], float], maxlen: int = 256):
+        super().__init__(maxlen)
+        self.items = list(items)
+        self.clock = clock
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.done = threading.Event()  #: set once the last item was put
+        self.end_time: float | None = None  #: clock time of the last item [s], once known
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._play, name="trace-feed", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+
+    def _play(self) -> None:
+        if not self.items:
+            self.done.set()
+            return
+        offset = self.clock() - self.items[0].t
+        self.end_time = self.items[-1].t + offset
+        for it in self.items:
+            at = it.t + offset
+            while not self._stop.is_set():
+                left = at - self.clock()
+                if left <= 0:
+                    break
+                self._stop.wait(min(left, 0.05))
+            if self._stop.is_set():
+                return
+            self._put(dataclasses.replace(it, t=at))
+        self.done.set()
+
+
 @dataclass
 class LoopStats:
-    """Period statistics of a live run."""
+    """Period statistics of a live run.
+
+    Attributes:
+        ticks: Commands sent. misses: periods longer than 1.5 control periods (and, on a clocked
+        robot, the robot's cycles that got no command). periods: wall-clock periods [s].
+        lost_cycles: Robot cycles without a command (clocked robots). limited: commands the driver
+        rate-limited. faults: faults the robot reported; recoveries: faults cleared.
+    """
 
     ticks: int = 0
     misses: int = 0
     periods: list | None = None
+    lost_cycles: int = 0
+    limited: int = 0
+    faults: int = 0
+    recoveries: int = 0
 
     def summary(self) -> dict:
         p = np.array(self.periods or [0.0])
         return {"ticks": self.ticks, "misses": self.misses,
                 "period_median_s": float(np.median(p)), "period_p99_s": float(np.percentile(p, 99)),
-                "period_max_s": float(p.max())}
+                "period_max_s": float(p.max()), "lost_cycles": self.lost_cycles, "limited": self.limited,
+                "faults": self.faults, "recoveries": self.recoveries}
 
 
 class ControlLoop:
@@ -146,13 +209,23 @@ class ControlLoop:
     """
 
     def __init__(self, pipeline: Pipeline, feed: LinkFeed, robot, clock: Callable[[], float],
-                 spin: float = 0.0002, guard: float = 0.0005):
+                 spin: float = 0.0002, guard: float = 0.0005, stop_timeout: float = 3.0,
+                 start_from_measured: bool = True):
         self.pipeline, self.feed, self.robot, self.clock, self.spin = pipeline, feed, robot, clock, spin
         self.guard = guard
+        self.stop_timeout = stop_timeout  #: [s] braking to rest on stop, at most
+        #: a clocked robot: reset the pipeline at the joints measured when control starts (False: the
+        #: caller did, from the state read at connect, and recorded it)
+        self.start_from_measured = start_from_measured
         self.stats = LoopStats(periods=[])
         self.stop_event = threading.Event()
+        self.state = None  #: the robot's last measured state (clocked robots)
+        self.command = None  #: the last command sent (what the robot got)
 
     def run(self, duration: float | None = None, on_tick: Callable[[Tick], None] | None = None) -> LoopStats:
+        """Run until ``stop_event`` or ``duration`` [s]; a clocked robot brakes to rest first."""
+        if getattr(self.robot, "clocked", False):
+            return self._run_clocked(duration, on_tick)
         dt = self.pipeline.dt
         start = self.clock()
         k = 0
@@ -189,3 +262,71 @@ class ControlLoop:
             if now - deadline > 10 * dt:  # far behind: skip the missed deadlines instead of bursting
                 k = int((now - start) / dt) + 1
         return self.stats
+
+    def _slack(self, until: float) -> None:
+        """Apply samples as they arrive until ``until`` (clock time), then plan once."""
+        while True:
+            left = until - self.clock()
+            if left <= 0.0 or not self.feed.wait(left):
+                break
+            self.pipeline.feed_many(self.feed.drain(), flush=False)
+        self.pipeline.flush_target()
+
+    def _run_clocked(self, duration: float | None, on_tick: Callable[[Tick], None] | None) -> LoopStats:
+        from .errors import ConfigError
+
+        pipe, robot, stats = self.pipeline, self.robot, self.stats
+        dt = pipe.dt
+        if robot.rate is not None and abs(robot.rate - pipe.rate) > 1e-9:
+            raise ConfigError("rate", pipe.rate, f"{robot.rate:g} Hz, the rate {type(robot).__name__} requires "
+                                                 "(set rate in the controller file or --rate)")
+        st = robot.wait_cycle()  # control starts here, from the measured joints
+        if self.start_from_measured:
+            pipe.reset(st.q)
+        start = last = self.clock()
+        stop_at = None
+        presses = 0
+        faulted = False
+        while True:
+            tick = pipe.tick(self.clock())
+            self.command = robot.send_command(*tick.robot_command())
+            self.state = st
+            if self.command.limited:
+                stats.limited += 1
+            if on_tick is not None:
+                on_tick(tick)
+            self.feed.ticked()
+            stats.ticks += 1
+            if stop_at is not None and (not tick.dq.any() or self.clock() - stop_at > self.stop_timeout):
+                break
+            self._slack(last + dt - self.guard)
+            st = robot.wait_cycle()
+            now = self.clock()
+            stats.periods.append(now - last)
+            stats.lost_cycles += st.cycles - 1
+            if now - last > 1.5 * dt or st.cycles > 1:
+                stats.misses += 1
+            last = now
+            h = robot.health()
+            if h.fault and not faulted:
+                faulted = True
+                stats.faults += 1
+                presses = pipe.counters.enable_presses
+                pipe.halt(f"robot: {h.fault}")
+                log.error("robot fault: %s; release the enable input and press it once to recover", h.fault)
+            elif faulted and h.recoverable and pipe.counters.enable_presses > presses and stop_at is None:
+                presses = pipe.counters.enable_presses
+                try:
+                    robot.recover()
+                except Exception as exc:  # the robot refused: stay halted, the next press tries again
+                    log.error("%s", exc)
+                else:
+                    faulted = False
+                    stats.recoveries += 1
+                    pipe.resume(robot.read_state().q)
+                    log.info("robot recovered; press the enable input again to move")
+            if stop_at is None and (self.stop_event.is_set() or (duration is not None and now - start > duration)):
+                stop_at = now
+                pipe.halt("stopping")
+        return stats
+

@@ -124,6 +124,7 @@ class Counters:
     holds: dict = field(default_factory=dict)
     ik_fallbacks: int = 0
     trajectory_errors: int = 0
+    enable_presses: int = 0  #: released -> pressed edges of the enable input (the robot's fault recovery)
 
 
 class Pipeline:
@@ -181,6 +182,7 @@ class Pipeline:
         self._jump_until: float | None = None
         self._target: tuple[np.ndarray, np.ndarray] | None = None
         self._enabled = False
+        self._halted = ""  #: set by halt(): hold, and never engage, until resume()
         self.mapping.release()
         self.filter.reset()
         self.ik.reset()
@@ -195,6 +197,27 @@ class Pipeline:
             self.hand_q = np.array(self.hand.home)
             self._hand_target = self.hand_q.copy()
             self._hand_step = self.hand.velocity * self.dt  # per-tick limit of the finger command [rad]
+
+    def halt(self, reason: str) -> None:
+        """Hold (brake to rest) and never engage until :meth:`resume`: the robot stopped itself
+        (a reflex), or the run is ending. ``reason`` shows as the tick's reason."""
+        self._halted = reason
+        self._hold(reason)
+
+    def resume(self, q: np.ndarray) -> None:
+        """After :meth:`halt`: continue from the measured joints ``q`` [rad] at rest; engaging needs
+        a fresh press of the enable input (nothing moves by itself)."""
+        self._halted = ""
+        self.q = np.array(q, dtype=float)
+        self.dq = np.zeros(self.model.n)
+        self.ik.reset()
+        self.status, self.reason = Status.IDLE, "resumed: press to move"
+        self._need_edge = self.sup.enable != "always"
+
+    @property
+    def halted(self) -> str:
+        """The reason given to :meth:`halt` ("" when not halted)."""
+        return self._halted
 
     def _enable(self, s: Sample) -> bool:
         mode = self.sup.enable
@@ -352,6 +375,7 @@ class Pipeline:
         self._enabled = enabled
         if rising:
             self._need_edge = False
+            self.counters.enable_presses += 1
         upd = self.filter.update(s.t, s.position, s.rotation)
         if upd.status == FilterStatus.GATED:
             self.counters.gated += 1
@@ -380,7 +404,8 @@ class Pipeline:
 
     # ------------------------------------------------------------------ the tick
     def _maybe_engage(self, t: float) -> None:
-        if self.status == Status.TRACKING or not self._enabled or self._need_edge or not self._connected:
+        if (self.status == Status.TRACKING or not self._enabled or self._need_edge or not self._connected
+                or self._halted):
             return
         if self._jump_until is not None and t < self._jump_until:
             return

@@ -1,10 +1,14 @@
 """The robot interface: read the joint state, send a joint command.
 
 A small interface in the spirit of LeRobot's ``Robot``: ``connect()``,
-``disconnect()``, ``is_connected``, ``read_state()`` and ``send_command()``.
-Implementations (MuJoCo first, real arms later) only fill in four hooks
-(``_connect``, ``_disconnect``, ``_read_state``, ``_write_command``); the safety
-rules live here, once, for every robot:
+``disconnect()``, ``is_connected``, ``read_state()`` and ``send_command()``, plus
+what a real arm adds: ``wait_cycle()`` (a robot that sets the clock, such as a
+Franka at 1 kHz, blocks there until its next control cycle: ``clocked`` is True
+and ``rate`` is the rate it requires), ``health()`` (faults, lost cycles, limited
+commands) and ``recover()`` (clear a recoverable fault). Implementations (MuJoCo,
+Franka) fill in four hooks (``_connect``, ``_disconnect``, ``_read_state``,
+``_write_command``) and, for a real arm, override ``wait_cycle``/``health``/
+``recover``; the safety rules live here, once, for every robot:
 
 - ``send_command`` clamps the requested positions to ``[lower, upper]``; a
   clamped joint gets a zero velocity reference (never push into a limit);
@@ -57,16 +61,46 @@ class RobotState:
             monotonic time for a real one).
         q: Joint positions, shape (n,) [rad or m]; read-only.
         dq: Joint velocities, shape (n,) [rad/s or m/s]; read-only.
+        tau: Measured joint torques, shape (n,) [N m], where the driver has them (else None).
+        cycles: Robot control cycles since the previous reading (1 when none was lost; clocked robots).
     """
 
     t: float
     q: np.ndarray
     dq: np.ndarray
+    tau: np.ndarray | None = None
+    cycles: int = 1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "t", float(self.t))
         object.__setattr__(self, "q", _frozen_array(self.q))
         object.__setattr__(self, "dq", _frozen_array(self.dq))
+        if self.tau is not None:
+            object.__setattr__(self, "tau", _frozen_array(self.tau))
+        object.__setattr__(self, "cycles", int(self.cycles))
+
+
+@dataclass(frozen=True)
+class Health:
+    """What the robot says about itself (:meth:`Robot.health`).
+
+    Attributes:
+        fault: Empty when the robot accepts commands; else one line: what the robot reported
+            (its reflex or error names) or why the connection ended.
+        recoverable: The fault can be cleared by :meth:`Robot.recover` (a reflex, a limit
+            violation); False when the robot is gone (network lost, emergency stop).
+        lost_cycles: Control cycles the robot ran without a command from us, since connect.
+        limited: Commands changed to respect the robot's own velocity/acceleration/jerk limits.
+    """
+
+    fault: str = ""
+    recoverable: bool = False
+    lost_cycles: int = 0
+    limited: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return not self.fault
 
 
 @dataclass(frozen=True)
@@ -81,18 +115,25 @@ class Command:
             outside the limits was clamped, or the request was non-finite.
         held: True when the request was non-finite and the last sent position
             was held instead (``clamped`` is True as well).
+        limited: True when the driver changed the step to respect the robot's own velocity,
+            acceleration or jerk limits (``q``/``dq`` are what was sent).
+        sent: False when nothing reached the robot (it is in a fault, or a dry run).
     """
 
     q: np.ndarray
     dq: np.ndarray
     clamped: bool
     held: bool = False
+    limited: bool = False
+    sent: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "q", _frozen_array(self.q))
         object.__setattr__(self, "dq", _frozen_array(self.dq))
         object.__setattr__(self, "clamped", bool(self.clamped))
         object.__setattr__(self, "held", bool(self.held))
+        object.__setattr__(self, "limited", bool(self.limited))
+        object.__setattr__(self, "sent", bool(self.sent))
 
 
 @dataclass
@@ -136,6 +177,12 @@ class Robot(abc.ABC):
         ConfigError: empty or duplicate names, limits of the wrong shape, NaN
             limits, or ``lower > upper``.
     """
+
+    #: The command rate this robot requires [Hz] (None: whatever rate the pipeline runs at).
+    rate: float | None = None
+    #: True when the robot sets the clock: :meth:`wait_cycle` blocks until its next control cycle,
+    #: and each cycle must be answered by one :meth:`send_command`.
+    clocked: bool = False
 
     def __init__(self, joint_names: Sequence[str], lower: Sequence[float], upper: Sequence[float]):
         names = tuple(joint_names) if not isinstance(joint_names, str) else None
@@ -252,6 +299,26 @@ class Robot(abc.ABC):
         self._require_connected("read_state()")
         return self._read_state()
 
+    def wait_cycle(self) -> RobotState:
+        """The state at the robot's next control cycle: blocks until then on a ``clocked`` robot,
+        else the same as :meth:`read_state`. Never raises for a fault the robot reports: that shows
+        in :meth:`health` (the loop holds); raises :class:`RobotError` when not connected."""
+        return self.read_state()
+
+    def health(self) -> Health:
+        """Faults and counters (a simulated robot never faults)."""
+        return Health()
+
+    def recover(self) -> None:
+        """Clear a recoverable fault and accept commands again from the measured state.
+
+        Raises:
+            RobotError: the fault is not recoverable, or the robot refused.
+        """
+        h = self.health()
+        if h.fault and not h.recoverable:
+            raise RobotError(f"{type(self).__name__}: cannot recover from: {h.fault}")
+
     def send_command(self, q: Sequence[float], dq: Sequence[float] | None = None) -> Command:
         """Send a position (and optional velocity) reference; returns what was actually sent.
 
@@ -286,7 +353,10 @@ class Robot(abc.ABC):
                     ", ".join(self._names[i] for i in np.flatnonzero(changed)),
                 )
             cmd = Command(q=qc, dq=dqa, clamped=bool(changed.any()))
-        self._write_command(cmd.q, cmd.dq)
+        sent = self._write_command(cmd.q, cmd.dq)
+        if sent is not None:  # the driver changed it (its rate limits) or could not send it
+            cmd = Command(q=sent.q, dq=sent.dq, clamped=cmd.clamped, held=cmd.held, limited=sent.limited,
+                          sent=sent.sent)
         self._last = cmd
         return cmd
 
@@ -315,5 +385,6 @@ class Robot(abc.ABC):
         """Read the joints (the base class has checked the connection)."""
 
     @abc.abstractmethod
-    def _write_command(self, q: np.ndarray, dq: np.ndarray) -> None:
-        """Send a command that is already finite and inside the limits."""
+    def _write_command(self, q: np.ndarray, dq: np.ndarray) -> "Command | None":
+        """Send a command that is already finite and inside the limits. Return None when it was
+        sent as given, else the :class:`Command` actually sent (``limited``) or not (``sent=False``)."""

@@ -1,0 +1,176 @@
+"""``teledex-rt run``: the live phone, or a recorded trace played in real time, through the
+pipeline into a robot through its driver.
+
+    teledex-rt run --robot fr3 --driver franka --host 172.16.0.2 [--trace T.jsonl] [--out TICKS.jsonl]
+    teledex-rt run --robot fr3 --driver franka --host 172.16.0.2 --dry-run   # connect, read, compute; send nothing
+    teledex-rt run --robot xarm7 --driver sim --trace T.jsonl                # the same loop on MuJoCo
+
+At connect the driver checks the robot against the controller (joint count, the measured joints
+inside the configured limits, the EE inside the workspace) and refuses otherwise; the pipeline
+starts from the measured joints. TICKS lines are ``replay``'s plus ``q_measured``, ``dq_measured``
+(the robot's reading that cycle), ``sent`` (False in a dry run or while the robot is in a fault)
+and, where the driver rate-limited the step to the robot's own limits, ``q_sent``.
+Any error is one line on stderr and exit status 2; Ctrl-C brakes to rest, then ends the motion.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+
+import numpy as np
+
+from .errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+DRIVERS = ("franka", "sim")
+
+
+def make_robot(args: argparse.Namespace, pipe, host: str | None = None, host_flag: str = "--host"):
+    """The (not connected) robot of ``--driver`` for the pipeline's controller (at ``host``, default ``args.host``)."""
+    if args.driver == "franka":
+        from .robot.franka import FrankaRobot
+
+        host = args.host if host is None else host
+        if not host:
+            raise ConfigError(host_flag, host, "the robot's address (required with --driver franka)")
+        return FrankaRobot(host, pipe.config.model.joints, pipe.model.lower, pipe.model.upper,
+                           realtime=args.realtime, dry_run=args.dry_run)
+    if args.dry_run:
+        raise ConfigError("--dry-run", True, "--driver franka (a simulated robot has nothing to protect)")
+    from .sim import sim_robot
+
+    return sim_robot(pipe.config, pipe.dt, connect=False)
+
+
+def check_start(pipe, robot) -> np.ndarray:
+    """The measured joints, if the controller may start there; else :class:`ConfigError`/RobotError."""
+    from .robot.base import RobotError
+
+    st = robot.read_state()
+    if st.q.shape != (pipe.model.n,):
+        raise RobotError(f"the robot reports {st.q.size} joints; the controller {pipe.config.name} has "
+                         f"{pipe.model.n}: wrong controller file for this robot")
+    ee = pipe.model.kinematics(st.q).position
+    ws = pipe.config.workspace
+    if np.any(ee < ws.min) or np.any(ee > ws.max):
+        raise RobotError(f"the robot's EE is at {np.round(ee, 3).tolist()} m, outside the workspace "
+                         f"[{np.round(ws.min, 3).tolist()}, {np.round(ws.max, 3).tolist()}] of {pipe.config.name}: "
+                         "move the robot inside (guiding mode) or widen [workspace]")
+    return np.array(st.q)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .cli import _headless_gl, _pipeline
+    from .loop import ControlLoop, LinkFeed, TraceFeed
+
+    _headless_gl()
+    pipe = _pipeline(args)
+    robot = make_robot(args, pipe)
+    if robot.rate is not None and args.rate is None and abs(pipe.rate - robot.rate) > 1e-9:
+        raise ConfigError("rate", pipe.rate, f"{robot.rate:g} Hz for --driver {args.driver} (controller "
+                                             f"{pipe.config.name}: set rate = {robot.rate:g})")
+    out = open(args.out, "x", encoding="utf-8") if args.out else None  # never overwrite someone's data
+    link = None
+    feed = None
+    try:
+        robot.connect()
+        q0 = check_start(pipe, robot)
+        pipe.reset(q0)
+        clock = __import__("time").monotonic
+        if args.trace:
+            from .link.trace import read_trace
+
+            feed = TraceFeed(read_trace(args.trace, events=True), clock)
+            where = f"trace {args.trace} (real time)"
+        else:
+            from .link.net import pairing_address
+            from .link.server import LinkConfig, LinkServer
+            from .session import pairing_text
+
+            link = LinkServer(LinkConfig(host=args.bind, port=args.port, stale_after=pipe.config.supervisor.stale_after,
+                                         second_phone=args.second_phone, allow=tuple(args.allow),
+                                         next_free_port=args.next_free_port, capture=args.capture,
+                                         reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover)))
+            feed = link.add_listener(LinkFeed())
+            clock = link.now
+            port = link.start()
+            print(pairing_text(pairing_address(args.bind, port)) if not args.no_qr else f"connect to {args.bind}:{port}",
+                  flush=True)
+            where = f"the phone (port {port})"
+        mode = "DRY RUN: nothing is sent" if args.dry_run else f"enable: {pipe.config.supervisor.enable}"
+        print(f"{pipe.config.name} via {args.driver} at {pipe.rate:.0f} Hz from {where}; start "
+              f"q = {np.round(q0, 3).tolist()} rad; {mode}; Ctrl-C brakes and stops", flush=True)
+        loop = ControlLoop(pipe, feed, robot, clock=clock)
+        signal.signal(signal.SIGINT, lambda *_: loop.stop_event.set())
+        signal.signal(signal.SIGTERM, lambda *_: loop.stop_event.set())
+        if isinstance(feed, TraceFeed):
+            feed.start()
+        last = [-1.0]
+
+        def on_tick(tick):
+            st, cmd = loop.state, loop.command
+            if out is not None:
+                line = tick.to_json()
+                if st is not None:
+                    line["q_measured"] = st.q.tolist()
+                    line["dq_measured"] = st.dq.tolist()
+                line["sent"] = bool(cmd.sent) if cmd is not None else False
+                if cmd is not None and cmd.limited:
+                    line["q_sent"] = cmd.q.tolist()  # the robot's own limits changed the step
+                out.write(json.dumps(line, separators=(",", ":")) + "\n")
+            if isinstance(feed, TraceFeed) and feed.done.is_set() and args.duration == 0 \
+                    and tick.t - feed.end_time > args.tail:
+                loop.stop_event.set()
+            if tick.t - last[0] >= 1.0 and not args.quiet:
+                last[0] = tick.t
+                h = robot.health()
+                shown = f"{tick.status.value:<8} {tick.reason[:40]:<40}"
+                if args.dry_run and cmd is not None:
+                    shown += f" would send q={np.round(cmd.q, 3).tolist()}"
+                print(f"{shown} lost cycles {h.lost_cycles}, limited {h.limited}", file=sys.stderr, flush=True)
+
+        stats = loop.run(duration=args.duration or None, on_tick=on_tick)
+    finally:
+        if isinstance(feed, TraceFeed):
+            feed.stop()
+        if link is not None:
+            link.stop()
+        robot.disconnect()
+        if out is not None:
+            out.close()
+    st = stats.summary()
+    c = pipe.counters
+    print(f"{st['ticks']} ticks, {st['misses']} missed periods ({st['lost_cycles']} robot cycles without a command), "
+          f"period median {st['period_median_s'] * 1e3:.3f} ms, p99 {st['period_p99_s'] * 1e3:.3f} ms, max "
+          f"{st['period_max_s'] * 1e3:.3f} ms; {c.samples} samples, engaged {c.engagements}x, holds {c.holds or 'none'};"
+          f" robot faults {st['faults']}, recovered {st['recoveries']}, rate-limited commands {st['limited']}",
+          flush=True)
+    return 0
+
+
+def add_run_parser(sub) -> None:
+    from .cli import _link_args
+
+    r = sub.add_parser("run", help="live: phone (or a trace in real time) -> pipeline -> a real or simulated robot")
+    r.add_argument("--robot", default="fr3", help="controller name (controllers/) or .toml path (default fr3)")
+    r.add_argument("--filter", default="default", help="filter preset (filters/) or .toml path")
+    r.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default: the controller's)")
+    r.add_argument("--driver", choices=DRIVERS, default="franka", help="franka (pylibfranka) or sim (MuJoCo)")
+    r.add_argument("--host", default="", help="the robot's address (--driver franka)")
+    r.add_argument("--realtime", choices=("enforce", "ignore"), default="enforce",
+                   help="libfranka's real-time check: enforce (a real robot) or ignore (a simulator only)")
+    r.add_argument("--trace", metavar="TRACE.jsonl", help="play this recorded stream in real time instead of the phone")
+    r.add_argument("--tail", type=float, default=1.0, help="--trace: seconds run after the trace ends")
+    r.add_argument("--out", metavar="TICKS.jsonl", help="write one line per tick (a new file: never overwritten)")
+    r.add_argument("--dry-run", action="store_true", help="connect, read and compute, never send a command")
+    r.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
+    r.add_argument("--quiet", action="store_true", help="no status line")
+    _link_args(r, host_flag="--bind")
+    r.add_argument("--capture", metavar="FILE.jsonl", help="also record the raw phone stream")
+    r.add_argument("--no-qr", action="store_true")
+    r.set_defaults(func=cmd_run)
