@@ -20,13 +20,15 @@ def resolve_hand_config(config: ControllerConfig) -> str:
     return c
 
 
-def sim_robot(config: ControllerConfig, control_dt: float, connect: bool = True):
-    """A connected :class:`teledex_rt.robot.MujocoRobot` for ``config`` stepping ``control_dt`` [s] per command."""
+def sim_robot(config: ControllerConfig, control_dt: float, connect: bool = True, start=None):
+    """A connected :class:`teledex_rt.robot.MujocoRobot` for ``config`` stepping ``control_dt`` [s] per command,
+    starting at ``start`` (the arm joints [rad]; default the controller's home)."""
     from .robot.mujoco_robot import MujocoRobot
     from .robot.mujoco_scene import build_scene
 
     path = find_model(config.model.source, config.model.base_dir)
-    joints, home = list(config.model.joints), np.asarray(config.model.home, float)
+    joints = list(config.model.joints)
+    home = np.asarray(config.model.home if start is None else start, float)
     kp, kv, arm = config.sim.kp, config.sim.kv, config.sim.armature
     if config.hand is not None:  # the hand on the flange: one composed URDF, arm joints then hand joints
         from .hand import Retargeter

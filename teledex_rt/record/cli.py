@@ -48,14 +48,35 @@ def _build(args: argparse.Namespace):
     reserved = {getattr(op, k): k for k in ("slow", "lock_translation", "lock_rotation", "reanchor", "hand")
                 if getattr(op, k)}
     settings = RecordSettings.load(args.record_config, pipe.config.supervisor.enable, reserved)
-    robot = sim_robot(pipe.config, pipe.dt)
+    q_start = None
+    if args.driver == "sim":
+        robot = sim_robot(pipe.config, pipe.dt)
+    else:  # a real arm: checked against the controller at connect; the pipeline starts where it is
+        from ..run import check_start, make_robot
+
+        if settings.cameras.names:
+            raise ConfigError("cameras.names", list(settings.cameras.names),
+                              "[] with --driver franka (the cameras are the MuJoCo scene's: --driver sim)")
+        args.dry_run = False
+        robot = make_robot(args, pipe, host=args.robot_host, host_flag="--robot-host")
+        robot.connect()
+        try:
+            q_start = check_start(pipe, robot)
+        except BaseException:
+            robot.disconnect()
+            raise
+        pipe.reset(q_start)
     cameras = None
     if settings.cameras.names:
         from .cameras import CameraRig
 
         cameras = CameraRig(robot, settings.cameras, pipe.config.model.ee_frame)
-    demo = DemoFile(args.out, env_args(pipe, args.filter), layout_for(pipe, robot, settings),
-                    compression=settings.compression, flush_period=settings.flush_period)
+    try:
+        demo = DemoFile(args.out, env_args(pipe, args.filter, args.driver, q_start), layout_for(pipe, robot, settings),
+                        compression=settings.compression, flush_period=settings.flush_period)
+    except BaseException:
+        robot.disconnect()
+        raise
     return pipe, settings, robot, cameras, demo
 
 
@@ -104,7 +125,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     keyboard = KeyboardInput() if settings.keyboard else None
     rec = Recorder(pipe, robot, demo, settings, task=args.task, vibrate=link.vibrate, cameras=cameras,
                    keyboard=keyboard, script=script, notify=_say)
-    loop = ControlLoop(pipe, feed, robot, clock=link.now)
+    loop = ControlLoop(pipe, feed, robot, clock=link.now, start_from_measured=False)  # started at connect
     try:
         port = link.start()
     except BaseException:
@@ -176,6 +197,11 @@ def add_record_parsers(sub) -> None:
     r.add_argument("--capture", metavar="FILE.jsonl", help="live: also write the raw stream to a trace")
     r.add_argument("--no-qr", action="store_true")
     r.add_argument("--duration", type=float, default=0.0, help="live: stop after this many seconds (0: Ctrl-C)")
+    r.add_argument("--driver", choices=("sim", "franka"), default="sim",
+                   help="sim (MuJoCo, default) or franka (a real arm through pylibfranka, measured state recorded)")
+    r.add_argument("--robot-host", dest="robot_host", default="", help="--driver franka: the robot's address")
+    r.add_argument("--realtime", choices=("enforce", "ignore"), default="enforce",
+                   help="--driver franka: libfranka's real-time check (ignore: a simulator only)")
     r.set_defaults(func=cmd_record)
 
     p = sub.add_parser("replay-episode", help="re-run an episode's phone stream through the pipeline and compare")

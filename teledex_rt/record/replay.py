@@ -23,6 +23,8 @@ log = logging.getLogger(__name__)
 
 COMPARED = ("actions", "states", "obs/joint_pos", "obs/joint_vel", "obs/ee_pos", "obs/ee_quat", "obs/target_pos",
             "obs/hand_q")
+#: what a real arm measured (recorded with --driver franka): compared with the replay's MuJoCo, reported apart
+MEASURED = ("states", "obs/joint_pos", "obs/joint_vel")
 
 
 @dataclass(frozen=True)
@@ -35,6 +37,9 @@ class ReplayReport:
         status_mismatches: Ticks whose supervisor status differs.
         config_changed: The controller or filter file differs from the recorded sha256 (the replay then
             cannot be expected to match).
+        measured: For an episode recorded on a real arm: largest difference between what the arm
+            measured and the replay's MuJoCo robot, per dataset (the tracking of the real servo vs the
+            simulated one; not part of ``exact``). Empty for a simulated recording.
     """
 
     episode: int
@@ -42,6 +47,7 @@ class ReplayReport:
     max_abs: dict
     status_mismatches: int
     config_changed: bool
+    measured: dict = None
 
     @property
     def exact(self) -> bool:
@@ -51,8 +57,12 @@ class ReplayReport:
         diffs = ", ".join(f"{k} {v:.3g}" for k, v in self.max_abs.items())
         verdict = "exact match" if self.exact else "DIFFERS"
         warn = " (controller or filter file changed since recording)" if self.config_changed else ""
-        return (f"demo_{self.episode}: {self.samples} ticks replayed: {verdict}{warn}; max |difference|: {diffs}; "
+        text = (f"demo_{self.episode}: {self.samples} ticks replayed: {verdict}{warn}; max |difference|: {diffs}; "
                 f"status mismatches {self.status_mismatches}")
+        if self.measured:
+            text += "; measured on the robot vs the replay's MuJoCo: " + ", ".join(
+                f"{k} {v:.3g}" for k, v in self.measured.items())
+        return text
 
 
 def _maxdiff(a: np.ndarray, b: np.ndarray) -> float:
@@ -109,7 +119,10 @@ def replay_episode(path: str | os.PathLike, episode: int) -> ReplayReport:
                              f"before the episode's end (tick {k0 + n})")
     pipe = Pipeline(ControllerConfig.load(env["controller_file"]), FilterConfig.load(env["filter_file"]),
                     rate=env["rate"])
-    robot = sim_robot(pipe.config, pipe.dt)
+    q_start = env.get("q_start")  # a real arm: the pipeline started where the robot was
+    if q_start is not None:
+        pipe.reset(np.asarray(q_start, float))
+    robot = sim_robot(pipe.config, pipe.dt, start=q_start)
     items = parse_lines(list(zip(pt.tolist(), msgs)))
     out = {k: [] for k in rec}
     out_status = []
@@ -140,4 +153,7 @@ def replay_episode(path: str | os.PathLike, episode: int) -> ReplayReport:
         robot.disconnect()
     max_abs = {k: _maxdiff(np.array(v), rec[k]) for k, v in out.items()}
     mism = int((np.array(out_status) != status).sum())
-    return ReplayReport(episode, n, max_abs, mism, changed)
+    measured = {}
+    if env.get("driver", "sim") != "sim":  # recorded on a real arm: its measured state is not MuJoCo's
+        measured = {k: max_abs.pop(k) for k in MEASURED if k in max_abs}
+    return ReplayReport(episode, n, max_abs, mism, changed, measured)

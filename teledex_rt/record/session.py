@@ -232,8 +232,10 @@ def filter_file(name_or_path: str) -> str:
     return os.path.abspath(s) if s.endswith(".toml") else str(FILTERS_DIR / f"{s}.toml")
 
 
-def env_args(pipeline: Pipeline, filter_name: str = "default") -> dict:
-    """What ``data.attrs["env_args"]`` holds: robot, controller and filter files with sha256, rate, version."""
+def env_args(pipeline: Pipeline, filter_name: str = "default", driver: str = "sim", q_start=None) -> dict:
+    """What ``data.attrs["env_args"]`` holds: robot, controller and filter files with sha256, rate, version,
+    the driver ("sim": MuJoCo, "franka": a real or protocol-simulated arm) and the joints the pipeline
+    started from [rad] (None: the controller's home)."""
     cfg = pipeline.config
     fpath = filter_file(filter_name)
     return {
@@ -243,7 +245,8 @@ def env_args(pipeline: Pipeline, filter_name: str = "default") -> dict:
             "filter": str(filter_name), "filter_file": fpath, "filter_sha256": sha256_file(fpath),
             "rate": pipeline.rate, "joints": list(cfg.model.joints),
             "hand_joints": list(pipeline.hand.joint_names) if pipeline.hand is not None else [],
-            "teledex_rt_version": _version,
+            "teledex_rt_version": _version, "driver": driver,
+            "q_start": None if q_start is None else [float(v) for v in q_start],
         },
     }
 
@@ -418,11 +421,23 @@ def run_offline(lines: Sequence[Line], pipeline: Pipeline, robot, recorder: Reco
         return
     dt = pipeline.dt
     t0, t_end = items[fed[0]].t, items[fed[-1]].t + tail
+    clocked = getattr(robot, "clocked", False)  # a real arm: each tick waits for its cycle (real time)
     i, k = 0, 0
+    stopping = False
     while not recorder.quit.is_set():
         t = t0 + k * dt
-        if t > t_end:
-            break
+        if t > t_end and not stopping:
+            if not clocked:
+                break
+            stopping = True  # a real arm ends at rest: brake first
+            pipeline.halt("stopping")
+        if clocked:
+            robot.wait_cycle()
+            fault = robot.health().fault
+            if fault:
+                recorder.summary.error = f"robot: {fault}"
+                log.error("%s: recording stopped", recorder.summary.error)
+                break
         start = i
         while i < len(lines) and lines[i][0] <= t:
             i += 1
@@ -436,3 +451,5 @@ def run_offline(lines: Sequence[Line], pipeline: Pipeline, robot, recorder: Reco
             on_tick(tick)
         yield tick
         k += 1
+        if stopping and (not tick.dq.any() or t > t_end + 3.0):
+            break
