@@ -28,7 +28,7 @@ from .paths import resource_dir
 log = logging.getLogger(__name__)
 
 BENCH_DIR = resource_dir("benchmarks")
-SUITES = ("link", "e2e", "loop", "arm", "hand", "feel")
+SUITES = ("link", "e2e", "loop", "arm", "hand", "feel", "franka")
 
 
 def _load(name: str):
