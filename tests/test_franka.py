@@ -284,3 +284,49 @@ def test_record_from_a_trace_into_the_fr3_keeps_measured_state_that_replay_episo
                          timeout=120, env=dict(os.environ, MUJOCO_GL="egl"))
     assert rep.returncode == 0, rep.stdout + rep.stderr
     assert "exact match" in rep.stdout and "measured on the robot vs the replay's MuJoCo" in rep.stdout
+
+
+def test_a_reflex_holds_with_the_reason_and_a_press_recovers(fr3, tmp_path):
+    """The robot aborts the motion (a reflex: franky-sim injects libfranka's 'aborted by reflex' reply):
+    the run holds with the reason and sends nothing; release + press recovers without moving; the next
+    press moves again."""
+    host = next(_hosts)
+    flag = tmp_path / "reflex"
+    sim_proc = franka_sim.start(host, reflex_file=str(flag))
+    port = free_port()
+    out = tmp_path / "ticks.jsonl"
+    proc = run_cli(host, "--out", str(out), "--duration", "9", port=port)
+    try:
+        phone = connect_phone(port, proc)
+        R = np.eye(3)
+        released = [app_frame(R, [0, 0, 0])] * 20
+        phone.play(released)
+        phone.play([app_frame(R, [0, 0.03 * min(1.0, i / 60), 0], button=True) for i in range(90)])
+        flag.touch()  # the reflex, while tracking
+        phone.play([app_frame(R, [0, 0.03, 0], button=True)] * 30)
+        phone.play(released)  # release ...
+        phone.play([app_frame(R, [0, 0, 0], button=True)] * 30)  # ... and press: recover (nothing moves)
+        phone.play(released)
+        phone.play([app_frame(R, [0, 0.03 * min(1.0, i / 60), 0], button=True) for i in range(90)])  # moves again
+        phone.play(released)
+        phone.close()
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        sim_proc.kill()
+        sim_proc.wait()
+    assert proc.returncode == 0, err
+    ticks = read_ticks(out)
+    reasons = [t["reason"] for t in ticks]
+    fault = [i for i, r in enumerate(reasons) if r.startswith("robot: the Franka stopped")]
+    assert fault and "reflex" in reasons[fault[0]]
+    assert not any(ticks[i]["sent"] for i in fault)  # nothing sent while in the fault
+    resumed = [i for i, r in enumerate(reasons) if r.startswith("resumed")]
+    assert resumed and resumed[0] > fault[0]
+    again = [i for i, t in enumerate(ticks) if i > resumed[0] and t["status"] == "tracking"]
+    assert again and all(ticks[i]["sent"] for i in again)
+    qm = np.array([t["q_measured"] for t in ticks])
+    assert (qm >= FR3_LOWER).all() and (qm <= FR3_UPPER).all()
+    # recovering did not move the robot: measured joints at the recovery press = at the fault's end
+    np.testing.assert_allclose(qm[resumed[0]], qm[resumed[0] - 1], atol=1e-3)
+    assert ee(fr3, qm[again[-1]])[2] - ee(fr3, qm[resumed[0]])[2] > 0.015  # and it moved again after

@@ -21,7 +21,7 @@ READY = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 _READY_LINE = "serving"
 
 
-def start(host: str, q: tuple = READY, timeout: float = 60.0) -> subprocess.Popen:
+def start(host: str, q: tuple = READY, timeout: float = 60.0, reflex_file: str = "") -> subprocess.Popen:
     """Start the simulator on ``host`` (a loopback address: 127.x.y.z) at joints ``q`` [rad] and wait
     until it accepts connections.
 
@@ -30,6 +30,8 @@ def start(host: str, q: tuple = READY, timeout: float = 60.0) -> subprocess.Pope
     """
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     cmd = [sys.executable, "-m", "teledex_rt.robot.franka_sim", "--host", host, "--q", ",".join(map(str, q))]
+    if reflex_file:
+        cmd += ["--reflex-file", reflex_file]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     t_end = time.monotonic() + timeout
     seen = []
@@ -49,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m teledex_rt.robot.franka_sim", description=__doc__.split("\n")[0])
     p.add_argument("--host", default="127.0.0.2", help="loopback address to serve on (127.x.y.z)")
     p.add_argument("--q", default=",".join(map(str, READY)), help="initial joints, 7 numbers [rad]")
+    p.add_argument("--reflex-file", default="", metavar="PATH",
+                   help="tests: when this file appears, abort the running motion as a joint reflex would (once)")
     args = p.parse_args(argv)
     q = tuple(float(x) for x in args.q.split(","))
     if len(q) != 7:
@@ -61,10 +65,30 @@ def main(argv: list[str] | None = None) -> int:
         with franky_sim.SimulationServer(sim, hostname_candidates=[args.host]) as server:
             print(f"{_READY_LINE} an FR3 on {args.host}", flush=True)
             try:
-                server.run_forever()
+                if not args.reflex_file:
+                    server.run_forever()
+                fired, k = False, 0
+                while True:  # franky-sim has no reflexes: the protocol's abort, injected on request
+                    server.run_once()
+                    k += 1
+                    if not fired and k % 50 == 0 and os.path.exists(args.reflex_file):
+                        fired = _reflex(server.robot_servers[0])
             except KeyboardInterrupt:
                 pass
     return 0
+
+
+def _reflex(rs) -> bool:
+    """End the running motion with libfranka's "aborted by reflex" reply (what a collision does)."""
+    from franky_sim.franka_robot_protocol import BaseCommand, MoveStatus, RobotCommand
+
+    motion = getattr(rs, "_FrankaRobotServer__current_motion_id", 0)
+    if not motion:
+        return False
+    rs.stop_motion(send_preemption_signal=False)
+    BaseCommand.send_response(rs._tcp_socket, RobotCommand.kMove, motion, MoveStatus.kReflexAborted)
+    print("reflex injected", flush=True)
+    return True
 
 
 if __name__ == "__main__":
