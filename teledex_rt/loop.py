@@ -219,7 +219,8 @@ class ControlLoop:
         self.start_from_measured = start_from_measured
         self.stats = LoopStats(periods=[])
         self.stop_event = threading.Event()
-        self.state = None  #: the robot's last measured state (clocked robots)
+        self.state = None  #: the robot's last measured state (clocked robots; others when ``measure``)
+        self.measure = False  #: read the state after each command of an unclocked robot (``run --out``)
         self.command = None  #: the last command sent (what the robot got)
 
     def run(self, duration: float | None = None, on_tick: Callable[[Tick], None] | None = None) -> LoopStats:
@@ -253,7 +254,9 @@ class ControlLoop:
                     self.stats.misses += 1
             last = now
             tick = self.pipeline.tick(now)
-            self.robot.send_command(*tick.robot_command())
+            self.command = self.robot.send_command(*tick.robot_command())
+            if self.measure:
+                self.state = self.robot.read_state()
             if on_tick is not None:
                 on_tick(tick)
             self.feed.ticked()

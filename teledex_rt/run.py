@@ -74,7 +74,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if robot.rate is not None and args.rate is None and abs(pipe.rate - robot.rate) > 1e-9:
         raise ConfigError("rate", pipe.rate, f"{robot.rate:g} Hz for --driver {args.driver} (controller "
                                              f"{pipe.config.name}: set rate = {robot.rate:g})")
-    out = open(args.out, "x", encoding="utf-8") if args.out else None  # never overwrite someone's data
+    try:
+        out = open(args.out, "x", encoding="utf-8") if args.out else None  # never overwrite someone's data
+    except FileExistsError:
+        raise ConfigError("--out", args.out, "a file that does not exist yet (ticks are never overwritten)") from None
+    except OSError as exc:
+        raise ConfigError("--out", args.out, f"a file that can be created ({exc.strerror})") from None
     link = None
     feed = None
     try:
@@ -104,8 +109,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             where = f"the phone (port {port})"
         mode = "DRY RUN: nothing is sent" if args.dry_run else f"enable: {pipe.config.supervisor.enable}"
         print(f"{pipe.config.name} via {args.driver} at {pipe.rate:.0f} Hz from {where}; start "
-              f"q = {np.round(q0, 3).tolist()} rad; {mode}; Ctrl-C brakes and stops", flush=True)
+              f"q = {np.round(q0, 3).tolist()} rad; {mode}; Ctrl-C {'brakes and stops' if robot.clocked else 'stops'}",
+              flush=True)
         loop = ControlLoop(pipe, feed, robot, clock=clock)
+        loop.measure = out is not None
         signal.signal(signal.SIGINT, lambda *_: loop.stop_event.set())
         signal.signal(signal.SIGTERM, lambda *_: loop.stop_event.set())
         if isinstance(feed, TraceFeed):

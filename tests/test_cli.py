@@ -1,5 +1,6 @@
 """`teledex-rt serve` and `teledex-rt trace`, run as a user would, against a real phone."""
 
+import json
 import os
 import socket
 import subprocess
@@ -89,3 +90,24 @@ def test_sim_drives_the_arm_from_a_real_phone_connection():
     final = np.array([float(v) for v in line.split("final EE position [")[1].split("]")[0].split(",")])
     # home EE (0.332, 0, 0.470) m; the phone went 5 cm up (its +y): the robot goes 5 cm up (+z)
     np.testing.assert_allclose(final, [0.332, 0.0, 0.520], atol=0.006)
+
+
+def test_run_plays_a_trace_in_real_time_into_mujoco_and_never_overwrites_its_output(tmp_path):
+    """`run --driver sim --trace`: the live loop on the wall clock, TICKS with the measured joints;
+    an existing --out is refused in one line and left as it was."""
+    from teledex_rt.link.synth import bundled_trace
+
+    out = tmp_path / "ticks.jsonl"
+    env = dict(os.environ, MUJOCO_GL="egl")
+    args = ["run", "--robot", "xarm7", "--driver", "sim", "--trace", bundled_trace(), "--duration", "2.5",
+            "--quiet", "--out", str(out)]
+    r = subprocess.run(CLI + args, capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 0, r.stderr
+    lines = [json.loads(x) for x in out.read_text().splitlines()]
+    assert 1000 < len(lines) < 1500  # 500 Hz for 2.5 s, on the wall clock
+    assert all(len(t["q_measured"]) == 7 for t in lines)
+    assert any(t["status"] == "tracking" for t in lines)  # the trace presses the deadman at 1 s
+    before = out.read_bytes()
+    r = subprocess.run(CLI + args, capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 2 and "--out" in r.stderr and "Traceback" not in r.stderr
+    assert out.read_bytes() == before
