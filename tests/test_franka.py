@@ -330,3 +330,30 @@ def test_a_reflex_holds_with_the_reason_and_a_press_recovers(fr3, tmp_path):
     # recovering did not move the robot: measured joints at the recovery press = at the fault's end
     np.testing.assert_allclose(qm[resumed[0]], qm[resumed[0] - 1], atol=1e-3)
     assert ee(fr3, qm[again[-1]])[2] - ee(fr3, qm[resumed[0]])[2] > 0.015  # and it moved again after
+
+
+def test_live_record_on_the_fr3_from_the_phone(sim, tmp_path):
+    """`record --driver franka` live: the phone over the real link, an episode with the measured joints."""
+    import h5py
+
+    host, _ = sim
+    port = free_port()
+    out = tmp_path / "live.hdf5"
+    proc = subprocess.Popen(CLI + ["record", "--robot", "fr3", "--driver", "franka", "--robot-host", host,
+                                   "--realtime", "ignore", "--out", str(out), "--host", "127.0.0.1", "--port",
+                                   str(port), "--no-qr", "--duration", "5", "--actions", "1.5:start,3.5:stop"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, MUJOCO_GL="egl"))
+    try:
+        phone = connect_phone(port, proc)
+        R = np.eye(3)
+        phone.play([app_frame(R, [0, 0, 0])] * 20)
+        phone.play([app_frame(R, [0, 0.03 * min(1.0, i / 60), 0], button=True) for i in range(180)])
+        phone.close()
+        stdout, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stdout + err
+    with h5py.File(out, "r") as f:
+        qm = f["data/demo_0/obs/joint_pos"][()]
+    assert len(qm) > 1000 and (qm >= FR3_LOWER).all() and (qm <= FR3_UPPER).all()

@@ -142,7 +142,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     def on_tick(tick):
         rec.on_tick(tick, feed.lines, feed.items)
-        if tick.target_pos is not None:
+        if tick.target_pos is not None and hasattr(robot, "set_target"):  # MuJoCo's target marker
             robot.set_target(tick.target_pos, tick.ee_quat)
         if rec.quit.is_set():
             loop.stop_event.set()
