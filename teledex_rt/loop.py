@@ -224,16 +224,21 @@ class ControlLoop:
         self.command = None  #: the last command sent (what the robot got)
 
     def run(self, duration: float | None = None, on_tick: Callable[[Tick], None] | None = None) -> LoopStats:
-        """Run until ``stop_event`` or ``duration`` [s]; a clocked robot brakes to rest first."""
+        """Run until ``stop_event`` or ``duration`` [s]; a real robot (``robot.real``) brakes to rest first,
+        its state is read and its faults watched every tick."""
+        self._stop_at = None
+        self._faulted = False
+        self._presses = 0
         if getattr(self.robot, "clocked", False):
             return self._run_clocked(duration, on_tick)
+        real = getattr(self.robot, "real", False)
         dt = self.pipeline.dt
         start = self.clock()
         k = 0
         last = None
-        while not self.stop_event.is_set():
+        while real or not self.stop_event.is_set():
             deadline = start + k * dt
-            if duration is not None and deadline - start > duration:
+            if not real and duration is not None and deadline - start > duration:
                 break
             # the slack: each sample applied as it arrives, until the guard before the deadline
             while True:
@@ -255,16 +260,48 @@ class ControlLoop:
             last = now
             tick = self.pipeline.tick(now)
             self.command = self.robot.send_command(*tick.robot_command())
-            if self.measure:
+            if self.measure or real:
                 self.state = self.robot.read_state()
             if on_tick is not None:
                 on_tick(tick)
             self.feed.ticked()
             self.stats.ticks += 1
             k += 1
+            if real and self._supervise(tick, self.clock(), start, duration):
+                break
             if now - deadline > 10 * dt:  # far behind: skip the missed deadlines instead of bursting
                 k = int((now - start) / dt) + 1
         return self.stats
+
+    def _supervise(self, tick: Tick, now: float, start: float, duration: float | None) -> bool:
+        """A real robot's faults (halt; a fresh press of the enable input recovers) and the stop
+        (brake to rest first). True when the loop is done."""
+        pipe, robot, stats = self.pipeline, self.robot, self.stats
+        if self._stop_at is not None and (not tick.dq.any() or now - self._stop_at > self.stop_timeout):
+            return True
+        h = robot.health()
+        if h.fault and not self._faulted:
+            self._faulted = True
+            stats.faults += 1
+            self._presses = pipe.counters.enable_presses
+            pipe.halt(f"robot: {h.fault}")
+            log.error("robot fault: %s; release the enable input and press it once to recover", h.fault)
+        elif (self._faulted and h.recoverable and pipe.counters.enable_presses > self._presses
+              and self._stop_at is None):
+            self._presses = pipe.counters.enable_presses
+            try:
+                robot.recover()
+            except Exception as exc:  # the robot refused: stay halted, the next press tries again
+                log.error("%s", exc)
+            else:
+                self._faulted = False
+                stats.recoveries += 1
+                pipe.resume(robot.read_state().q)
+                log.info("robot recovered; press the enable input again to move")
+        if self._stop_at is None and (self.stop_event.is_set() or (duration is not None and now - start > duration)):
+            self._stop_at = now
+            pipe.halt("stopping")
+        return False
 
     def _slack(self, until: float) -> None:
         """Apply samples as they arrive until ``until`` (clock time), then plan once."""
@@ -287,9 +324,6 @@ class ControlLoop:
         if self.start_from_measured:
             pipe.reset(st.q)
         start = last = self.clock()
-        stop_at = None
-        presses = 0
-        faulted = False
         while True:
             tick = pipe.tick(self.clock())
             self.command = robot.send_command(*tick.robot_command())
@@ -300,7 +334,7 @@ class ControlLoop:
                 on_tick(tick)
             self.feed.ticked()
             stats.ticks += 1
-            if stop_at is not None and (not tick.dq.any() or self.clock() - stop_at > self.stop_timeout):
+            if self._supervise(tick, self.clock(), start, duration):
                 break
             self._slack(last + dt - self.guard)
             st = robot.wait_cycle()
@@ -310,26 +344,5 @@ class ControlLoop:
             if now - last > 1.5 * dt or st.cycles > 1:
                 stats.misses += 1
             last = now
-            h = robot.health()
-            if h.fault and not faulted:
-                faulted = True
-                stats.faults += 1
-                presses = pipe.counters.enable_presses
-                pipe.halt(f"robot: {h.fault}")
-                log.error("robot fault: %s; release the enable input and press it once to recover", h.fault)
-            elif faulted and h.recoverable and pipe.counters.enable_presses > presses and stop_at is None:
-                presses = pipe.counters.enable_presses
-                try:
-                    robot.recover()
-                except Exception as exc:  # the robot refused: stay halted, the next press tries again
-                    log.error("%s", exc)
-                else:
-                    faulted = False
-                    stats.recoveries += 1
-                    pipe.resume(robot.read_state().q)
-                    log.info("robot recovered; press the enable input again to move")
-            if stop_at is None and (self.stop_event.is_set() or (duration is not None and now - start > duration)):
-                stop_at = now
-                pipe.halt("stopping")
         return stats
 

@@ -180,6 +180,9 @@ class Robot(abc.ABC):
 
     #: The command rate this robot requires [Hz] (None: whatever rate the pipeline runs at).
     rate: float | None = None
+    #: True for hardware (or a protocol-level simulator of it): the loop reads its state every tick,
+    #: watches its faults, and brakes it to rest before stopping.
+    real: bool = False
     #: True when the robot sets the clock: :meth:`wait_cycle` blocks until its next control cycle,
     #: and each cycle must be answered by one :meth:`send_command`.
     clocked: bool = False

@@ -93,6 +93,7 @@ class FrankaRobot(Robot):
 
     rate = 1000.0
     clocked = True
+    real = True
 
     def __init__(self, host: str, joint_names: Sequence[str], lower: Sequence[float], upper: Sequence[float],
                  velocity: Sequence[float] = FR3_VELOCITY, acceleration: Sequence[float] = FR3_ACCELERATION,
