@@ -13,6 +13,7 @@
     teledex-rt trace FILE.jsonl                                      what a trace holds
     teledex-rt run --robot fr3 --driver franka --host ROBOT [--trace T] [--out TICKS.jsonl] [--dry-run]
                                                                      phone (or a trace, real time) -> a real arm
+    teledex-rt calibrate --driver so101 --port /dev/ttyACM0 --out CAL.json   an SO-101's LeRobot calibration
 """
 
 from __future__ import annotations
@@ -37,9 +38,9 @@ def _setup_logging(verbose: int) -> None:
         logging.getLogger("websockets").setLevel(logging.WARNING)
 
 
-def _link_args(p: argparse.ArgumentParser, host_flag: str = "--host") -> None:
+def _link_args(p: argparse.ArgumentParser, host_flag: str = "--host", port_flag: str = "--port") -> None:
     p.add_argument(host_flag, dest=host_flag.lstrip("-"), default="0.0.0.0", help="bind address (default: every IPv4 interface)")
-    p.add_argument("--port", type=int, default=8888, help="TCP port (default 8888, as the app expects)")
+    p.add_argument(port_flag, dest="port", type=int, default=8888, help="TCP port (default 8888, as the app expects)")
     p.add_argument("--next-free-port", action="store_true", help="if the port is busy, take the next free one")
     p.add_argument("--stale-after", type=float, default=0.2, help="gap [s] after which the stream is stale")
     p.add_argument("--allow", action="append", default=[], metavar="ADDR",
@@ -318,9 +319,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_hardware_parser(sub)
 
-    from .run import add_run_parser
+    from .run import add_calibrate_parser, add_run_parser
 
     add_run_parser(sub)
+    add_calibrate_parser(sub)
 
     t = sub.add_parser("trace", help="summarise a trace file")
     t.add_argument("trace")

@@ -3,6 +3,7 @@ pipeline into a robot through its driver.
 
     teledex-rt run --robot fr3 --driver franka --host 172.16.0.2 [--trace T.jsonl] [--out TICKS.jsonl]
     teledex-rt run --robot fr3 --driver franka --host 172.16.0.2 --dry-run   # connect, read, compute; send nothing
+    teledex-rt run --robot so101 --driver so101 --port /dev/ttyACM0 --calibration CAL.json   # an SO-101
     teledex-rt run --robot xarm7 --driver sim --trace T.jsonl                # the same loop on MuJoCo
 
 At connect the driver checks the robot against the controller (joint count, the measured joints
@@ -27,7 +28,7 @@ from .errors import ConfigError
 
 log = logging.getLogger(__name__)
 
-DRIVERS = ("franka", "sim")
+DRIVERS = ("franka", "so101", "sim")
 
 
 def make_robot(args: argparse.Namespace, pipe, host: str | None = None, host_flag: str = "--host"):
@@ -40,8 +41,15 @@ def make_robot(args: argparse.Namespace, pipe, host: str | None = None, host_fla
             raise ConfigError(host_flag, host, "the robot's address (required with --driver franka)")
         return FrankaRobot(host, pipe.config.model.joints, pipe.model.lower, pipe.model.upper,
                            realtime=args.realtime, dry_run=args.dry_run)
+    if args.driver == "so101":
+        from .robot.feetech import so101_robot
+
+        if not getattr(args, "port_device", ""):
+            raise ConfigError("--port", "", "the servo bus's serial device (required with --driver so101), "
+                                            "e.g. /dev/ttyACM0")
+        return so101_robot(pipe, args.port_device, getattr(args, "calibration", ""), dry_run=args.dry_run)
     if args.dry_run:
-        raise ConfigError("--dry-run", True, "--driver franka (a simulated robot has nothing to protect)")
+        raise ConfigError("--dry-run", True, "--driver franka or so101 (a simulated robot has nothing to protect)")
     from .sim import sim_robot
 
     return sim_robot(pipe.config, pipe.dt, connect=False)
@@ -167,8 +175,13 @@ def add_run_parser(sub) -> None:
     r.add_argument("--robot", default="fr3", help="controller name (controllers/) or .toml path (default fr3)")
     r.add_argument("--filter", default="default", help="filter preset (filters/) or .toml path")
     r.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default: the controller's)")
-    r.add_argument("--driver", choices=DRIVERS, default="franka", help="franka (pylibfranka) or sim (MuJoCo)")
+    r.add_argument("--driver", choices=DRIVERS, default="franka",
+                   help="franka (pylibfranka), so101 (Feetech bus) or sim (MuJoCo)")
     r.add_argument("--host", default="", help="the robot's address (--driver franka)")
+    r.add_argument("--port", dest="port_device", default="", metavar="DEVICE",
+                   help="--driver so101: the servo bus's serial device, e.g. /dev/ttyACM0")
+    r.add_argument("--calibration", default="", metavar="CAL.json",
+                   help="--driver so101: the arm's LeRobot calibration file")
     r.add_argument("--realtime", choices=("enforce", "ignore"), default="enforce",
                    help="libfranka's real-time check: enforce (a real robot) or ignore (a simulator only)")
     r.add_argument("--trace", metavar="TRACE.jsonl", help="play this recorded stream in real time instead of the phone")
@@ -177,7 +190,50 @@ def add_run_parser(sub) -> None:
     r.add_argument("--dry-run", action="store_true", help="connect, read and compute, never send a command")
     r.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
     r.add_argument("--quiet", action="store_true", help="no status line")
-    _link_args(r, host_flag="--bind")
+    _link_args(r, host_flag="--bind", port_flag="--link-port")
     r.add_argument("--capture", metavar="FILE.jsonl", help="also record the raw phone stream")
     r.add_argument("--no-qr", action="store_true")
     r.set_defaults(func=cmd_run)
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """LeRobot's SO-100/SO-101 calibration on the bus at --port, written in LeRobot's format."""
+    import os
+    import select
+    import time
+
+    from .robot.feetech import calibrate
+
+    if os.path.exists(args.out):
+        raise ConfigError("--out", args.out, "a file that does not exist yet (a calibration is never overwritten)")
+
+    def ask(text: str) -> None:
+        print(text, flush=True)
+        if not sys.stdin.readline():
+            raise ConfigError("stdin", "closed", "Enter pressed at each step")
+
+    def poll_until_enter(text: str, read) -> None:
+        print(text, flush=True)
+        while True:
+            read()
+            r, _, _ = select.select([sys.stdin], [], [], 0.02)
+            if r:
+                if not sys.stdin.readline():
+                    raise ConfigError("stdin", "closed", "Enter pressed at each step")
+                return
+            time.sleep(0.0)
+
+    cal = calibrate(args.port_device, ask, poll_until_enter)
+    cal.save(args.out)
+    rows = ", ".join(f"{n} [{m.range_min}, {m.range_max}]" for n, m in cal.motors.items())
+    print(f"calibration written to {args.out} (LeRobot's format): {rows}", flush=True)
+    return 0
+
+
+def add_calibrate_parser(sub) -> None:
+    c = sub.add_parser("calibrate", help="calibrate an SO-100/SO-101 arm (LeRobot's procedure and file format)")
+    c.add_argument("--driver", choices=("so101",), default="so101")
+    c.add_argument("--port", dest="port_device", required=True, metavar="DEVICE", help="the servo bus, e.g. /dev/ttyACM0")
+    c.add_argument("--out", required=True, metavar="CAL.json", help="the calibration file to write (a new file)")
+    c.set_defaults(func=cmd_calibrate)
+

@@ -58,7 +58,7 @@ def run_cli(host: str, *extra: str, port: int | None = None) -> subprocess.Popen
     args = ["run", "--robot", "fr3", "--driver", "franka", "--host", host, "--realtime", "ignore", "--quiet",
             "--no-qr", "--bind", "127.0.0.1"]
     if port is not None:
-        args += ["--port", str(port)]
+        args += ["--link-port", str(port)]
     return subprocess.Popen(CLI + args + list(extra), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env)
 
