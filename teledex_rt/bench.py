@@ -28,7 +28,7 @@ from .paths import resource_dir
 log = logging.getLogger(__name__)
 
 BENCH_DIR = resource_dir("benchmarks")
-SUITES = ("link", "e2e", "loop", "arm", "hand", "feel", "franka")
+SUITES = ("link", "e2e", "loop", "arm", "hand", "feel", "franka", "so101")
 
 
 def _load(name: str):

@@ -305,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="every latency/jitter benchmark: results.json, report.md, plots")
     b.add_argument("--quick", action="store_true", help="short run (CI, under a minute)")
     b.add_argument("--out", default="bench-out", help="output folder")
-    b.add_argument("--suite", action="append", help="only these suites (repeatable): link e2e loop arm hand feel franka")
+    b.add_argument("--suite", action="append", help="only these suites (repeatable): link e2e loop arm hand feel franka so101")
     b.add_argument("--check", metavar="BASELINE.json", help="fail when a ratio regressed past the baseline's margin")
     b.set_defaults(func=cmd_bench)
 

@@ -3,9 +3,12 @@
 Through the vendor's SDK (``feetech-servo-sdk``, module ``scservo_sdk``; pip extra ``so101``) and
 pyserial. Each command is one sync write of the goal positions; each reading one sync read of the
 present block (position, speed, load, voltage, temperature, status: 11 bytes from address 56) of every
-servo. At 1 Mbit/s that exchange is about 190 bytes, 1.9 ms of wire time, plus each servo's return
-delay and the USB adapter's latency (about 1 ms): the practical rate is about 100-200 Hz, and
-``controllers/so101.toml`` runs the pipeline at 100 Hz.
+servo. For six servos that exchange is 142 bytes (sync write 26, sync read request 14, six status
+packets of 17), 1.42 ms on the wire at 1 Mbit/s (10 bits a byte), plus each servo's return delay
+(LeRobot sets it to 0) and the USB adapter's turnaround (about 1 ms for the usual CH340/FTDI latency):
+about 2.5 ms a tick, so the practical rate is up to ~200 Hz; ``controllers/so101.toml`` runs the
+pipeline at 100 Hz. The driver's own cost per exchange is measured by ``benchmarks/bench_so101.py``
+(over the emulated bus, which has no wire time).
 
 Calibration is LeRobot's (``Calibration``): per motor its id, drive mode, homing offset (written to
 the servo, so its present position is already offset) and range min/max [ticks]. A LeRobot user's
