@@ -51,6 +51,36 @@ def _link_args(p: argparse.ArgumentParser, host_flag: str = "--host", port_flag:
                    help="after the phone's connection drops, only its address may take control for S s (default 3)")
     p.add_argument("--takeover", action="append", default=[], metavar="ADDR",
                    help="this address or network may take control during that grace anyway (repeatable)")
+    p.add_argument("--web", action="store_true",
+                   help="also serve the browser client (any phone, e.g. Android): HTTPS, paired by a one-time token")
+    p.add_argument("--web-port", type=int, default=8889, help="the browser client's HTTPS port (default 8889)")
+
+
+def web_text(link, bind_host: str) -> str:
+    """The browser client's pairing block: QR code of the page URL (one-time token) and the certificate."""
+    from .link.net import pairing_address, qr_text
+
+    if link.web_port is None:
+        return ""
+    address = pairing_address(bind_host, link.web_port).text.rsplit(":", 1)[0]
+    url = link.web_url(address)
+    return (f"\nAny phone's browser (Android: Chrome with ARCore for 6-DoF): scan, or open {url}\n"
+            + qr_text(url)
+            + f"  the page's certificate is this machine's own (self-signed): the browser asks once to trust it;\n"
+            f"  check that its SHA-256 fingerprint is {link.web_fingerprint}\n"
+            f"  the token works once: the page keeps a session key for reconnecting (12 h)\n")
+
+
+class StateNotifier:
+    """Sends the pipeline's state to a browser client when it changes (``link.notify_state``)."""
+
+    def __init__(self, link):
+        self.link, self.last = link, None
+
+    def __call__(self, tick) -> None:
+        key = (tick.status.value, tick.reason)
+        if key != self.last and self.link.notify_state(*key):
+            self.last = key
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -61,6 +91,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     cfg = LinkConfig(
         host=args.host, port=args.port, stale_after=args.stale_after, second_phone=args.second_phone,
         allow=tuple(args.allow), next_free_port=args.next_free_port, capture=args.capture,
+        web=args.web, web_port=args.web_port,
         reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover),
     )
     link = LinkServer(cfg)
@@ -70,6 +101,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if port != args.port and args.port != 0:
         out.write(f"port {args.port} is busy: listening on port {port}\n")
     out.write(pairing_text(addr) if not args.no_qr else f"connect to: {addr.text}\n")
+    if args.web:
+        out.write(web_text(link, args.host))
     if args.capture:
         out.write(f"capturing the raw stream to {args.capture}\n")
     out.flush()
@@ -202,10 +235,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
     link = LinkServer(LinkConfig(host=args.host, port=args.port, stale_after=pipe.config.supervisor.stale_after,
                                  second_phone=args.second_phone, allow=tuple(args.allow),
                                  next_free_port=args.next_free_port, capture=args.capture,
-                                 reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover)))
+                                 reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover),
+                                 web=args.web, web_port=args.web_port))
     feed = link.add_listener(LinkFeed())
     port = link.start()
     print(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {args.host}:{port}")
+    if args.web:
+        print(web_text(link, args.host), flush=True)
+    notify = StateNotifier(link)
     print(f"robot {pipe.config.name} at {pipe.rate:.0f} Hz; hold the app's button to move it "
           f"(enable: {pipe.config.supervisor.enable})", flush=True)
     loop = ControlLoop(pipe, feed, robot, clock=link.now)
@@ -219,6 +256,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     last = [0.0]
 
     def on_tick(tick):
+        notify(tick)
         if tick.target_pos is not None:
             robot.set_target(tick.target_pos, tick.ee_quat)
         if viewer is not None and tick.t - last[0] > 1 / 60:

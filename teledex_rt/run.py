@@ -108,12 +108,17 @@ def cmd_run(args: argparse.Namespace) -> int:
             link = LinkServer(LinkConfig(host=args.bind, port=args.port, stale_after=pipe.config.supervisor.stale_after,
                                          second_phone=args.second_phone, allow=tuple(args.allow),
                                          next_free_port=args.next_free_port, capture=args.capture,
-                                         reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover)))
+                                         reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover),
+                                         web=args.web, web_port=args.web_port))
             feed = link.add_listener(LinkFeed())
             clock = link.now
             port = link.start()
             print(pairing_text(pairing_address(args.bind, port)) if not args.no_qr else f"connect to {args.bind}:{port}",
                   flush=True)
+            if args.web:
+                from .cli import web_text
+
+                print(web_text(link, args.bind), flush=True)
             where = f"the phone (port {port})"
         mode = "DRY RUN: nothing is sent" if args.dry_run else f"enable: {pipe.config.supervisor.enable}"
         print(f"{pipe.config.name} via {args.driver} at {pipe.rate:.0f} Hz from {where}; start "
@@ -126,9 +131,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         if isinstance(feed, TraceFeed):
             feed.start()
         last = [-1.0]
+        from .cli import StateNotifier
+
+        notify = StateNotifier(link) if link is not None else None
 
         def on_tick(tick):
             st, cmd = loop.state, loop.command
+            if notify is not None:
+                notify(tick)
             if out is not None:
                 line = tick.to_json()
                 if st is not None:

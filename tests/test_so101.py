@@ -209,7 +209,8 @@ def test_the_phone_drives_the_so101_inside_its_calibrated_ranges(so101, cal_file
         assert proc.returncode == 0, err
         ticks = read_ticks(out)
         assert _inside_calibration(ticks, cal)
-        assert all(t["sent"] for t in ticks)
+        unsent = [t["reason"] for t in ticks if not t["sent"]]
+        assert not unsent, unsent[:3]
         status = [t["status"] for t in ticks]
         k = status.index("tracking") + 240  # 2.4 s into tracking at 100 Hz: the calm 3 cm done
         qm = np.array([t["q_measured"] for t in ticks])

@@ -70,6 +70,9 @@ class LinkConfig:
             operator's explicit permission for a second device).
         capture: Path of a trace file to write (None: no capture).
         limits: Frame validation limits.
+        web: Also serve the browser client (any phone; see :mod:`teledex_rt.link.web`): HTTPS and WSS
+            on ``web_port``, paired by a one-time token. The app's plain port keeps working.
+        web_port: TCP port of the browser client, 0..65535 (0: any free port). Default 8889.
     """
 
     host: str = "0.0.0.0"
@@ -86,6 +89,8 @@ class LinkConfig:
     takeover: Sequence[str] = ()
     capture: str | os.PathLike | None = None
     limits: WireLimits = field(default_factory=WireLimits)
+    web: bool = False
+    web_port: int = 8889
 
     def __post_init__(self) -> None:
         if not isinstance(self.port, int) or isinstance(self.port, bool) or not 0 <= self.port <= 65535:
@@ -97,6 +102,10 @@ class LinkConfig:
         _check_range("link.ping_timeout", self.ping_timeout, 0.5, 60.0)
         _check_range("link.reconnect_grace", self.reconnect_grace, 0.0, 600.0)
         self._addresses("takeover", "192.168.1.23")
+        if not isinstance(self.web_port, int) or isinstance(self.web_port, bool) or not 0 <= self.web_port <= 65535:
+            raise ConfigError("link.web_port", self.web_port, "an integer in [0, 65535]")
+        if self.web and self.web_port == self.port and self.port != 0:
+            raise ConfigError("link.web_port", self.web_port, f"a port other than the app's ({self.port})")
         if self.second_phone not in ("refuse", "observe"):
             raise ConfigError("link.second_phone", self.second_phone, '"refuse" or "observe"')
         if not isinstance(self.max_observers, int) or not 0 <= self.max_observers <= 16:
@@ -234,6 +243,9 @@ class LinkServer:
         self._thread: threading.Thread | None = None
         self._server = None
         self._stop_event: asyncio.Event | None = None
+        self.web_port: int | None = None  #: the browser client's port once started (config.web)
+        self.web_fingerprint = ""  #: SHA-256 of its certificate
+        self.pairing = None  #: its :class:`teledex_rt.link.web.Pairing`
         self._capture: TraceWriter | None = None
         self._taps: list = []  # objects with frame(t, text, message) and event(t, kind, peer, code=None)
         self.port: int | None = None
@@ -370,6 +382,15 @@ class LinkServer:
             )
 
     # ------------------------------------------------------------------ writing
+    def notify_state(self, state: str, reason: str = "") -> bool:
+        """Tell a browser client in control what the pipeline is doing ("idle", "tracking", "hold" and why);
+        the iOS app is never sent this (it knows only ``vibrate``). Call on changes only."""
+        with self._lock:
+            ws = self._controller
+        if ws is None or not getattr(ws, "teledex_web", False):
+            return False
+        return self.send({"state": str(state), "reason": str(reason)})
+
     def send(self, obj: dict) -> bool:
         """Send a JSON object to the controlling phone (non-blocking, any thread).
 
@@ -481,16 +502,63 @@ class LinkServer:
             raise PortInUseError(cfg.host, cfg.port, f"{last.holder or 'unknown'}; ports up to {ports[-1]} are busy too")
         raise last
 
+    async def _bind_web(self):
+        from . import web
+
+        cfg = self.config
+        directory = web.config_dir()
+        ctx, self.web_fingerprint = web.tls_context(directory)
+        self.pairing = web.Pairing(directory)
+
+        def refused(why: str) -> None:
+            log.warning("refused a browser: %s", why)
+            with self._lock:
+                self._refused += 1
+
+        try:
+            return await serve(self._handle, cfg.host, cfg.web_port, ssl=ctx, origins=None,
+                               process_request=self._chain(web.WebFront(self.pairing, refused)), compression=None,
+                               max_size=cfg.limits.max_frame_bytes, max_queue=32, open_timeout=5, close_timeout=1,
+                               ping_interval=cfg.ping_interval, ping_timeout=cfg.ping_timeout)
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise PortInUseError(cfg.host, cfg.web_port, port_holder(cfg.web_port)) from None
+            raise LinkError(f"cannot listen on {cfg.host}:{cfg.web_port}: {exc}") from exc
+
+    def _chain(self, front):
+        """The allow-list first, then the web front."""
+        def process_request(connection, request):
+            r = self._screen(connection, request)
+            return r if r is not None else front(connection, request)
+        return process_request
+
+    def web_url(self, address: str) -> str:
+        """The page's URL with this start's pairing token, for ``address`` (what the QR code holds)."""
+        from .web import page_url
+
+        return page_url(address, self.web_port, self.pairing.token)
+
     async def _main(self, ready: threading.Event, failure: list[BaseException]) -> None:
         self._stop_event = asyncio.Event()
+        web_server = None
         try:
             server = await self._bind()
+            if self.config.web:
+                try:
+                    web_server = await self._bind_web()
+                except BaseException:
+                    server.close()
+                    raise
         except BaseException as exc:  # noqa: BLE001 - handed to start()
             failure.append(exc)
             ready.set()
             return
         self._server = server
         self.port = server.sockets[0].getsockname()[1]
+        if web_server is not None:
+            self.web_port = web_server.sockets[0].getsockname()[1]
+            log.info("browser client on https://%s:%d (certificate SHA-256 %s)", self.config.host, self.web_port,
+                     self.web_fingerprint)
         log.info("link listening on %s:%d", self.config.host, self.port)
         ready.set()
         watchdog = asyncio.create_task(self._watchdog())
@@ -498,8 +566,10 @@ class LinkServer:
             await self._stop_event.wait()
         finally:
             watchdog.cancel()
-            server.close(close_connections=True)
-            await server.wait_closed()
+            for srv in (server, web_server):
+                if srv is not None:
+                    srv.close(close_connections=True)
+                    await srv.wait_closed()
             log.info("link on port %d stopped", self.port)
 
     async def _watchdog(self) -> None:
@@ -597,6 +667,12 @@ class LinkServer:
             await self._observe(ws, peer)
             return
         log.info("phone %s connected (connection %d)", peer, conn)
+        key = getattr(ws, "teledex_session", None)
+        if key:  # a browser that paired with the token: its key for reconnecting
+            try:
+                await ws.send(json.dumps({"session": key}))
+            except ConnectionClosed:
+                pass
         t = self.now()
         for tap in self._tapped():
             tap.event(t, "connect", peer)

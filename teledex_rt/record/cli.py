@@ -121,7 +121,7 @@ def cmd_record(args: argparse.Namespace) -> int:
                                           second_phone=args.second_phone, allow=tuple(args.allow),
                                           next_free_port=args.next_free_port,
                                           reconnect_grace=args.reconnect_grace,
-                                          takeover=tuple(args.takeover)), feed)
+                                          takeover=tuple(args.takeover), web=args.web, web_port=args.web_port), feed)
     keyboard = KeyboardInput() if settings.keyboard else None
     rec = Recorder(pipe, robot, demo, settings, task=args.task, vibrate=link.vibrate, cameras=cameras,
                    keyboard=keyboard, script=script, notify=_say)
@@ -140,7 +140,14 @@ def cmd_record(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, lambda *_: loop.stop_event.set())
     signal.signal(signal.SIGTERM, lambda *_: loop.stop_event.set())
 
+    from ..cli import StateNotifier, web_text
+
+    if args.web:
+        _say(web_text(link, args.host))
+    notify = StateNotifier(link)
+
     def on_tick(tick):
+        notify(tick)
         rec.on_tick(tick, feed.lines, feed.items)
         if tick.target_pos is not None and hasattr(robot, "set_target"):  # MuJoCo's target marker
             robot.set_target(tick.target_pos, tick.ee_quat)
