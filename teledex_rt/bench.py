@@ -28,7 +28,7 @@ from .paths import resource_dir
 log = logging.getLogger(__name__)
 
 BENCH_DIR = resource_dir("benchmarks")
-SUITES = ("link", "e2e", "loop", "arm", "hand", "feel", "franka", "so101")
+SUITES = ("link", "e2e", "loop", "arm", "hand", "feel", "franka", "so101", "zenoh")
 
 
 def _load(name: str):

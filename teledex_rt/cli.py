@@ -56,6 +56,20 @@ def _link_args(p: argparse.ArgumentParser, host_flag: str = "--host", port_flag:
     p.add_argument("--web-port", type=int, default=8889, help="the browser client's HTTPS port (default 8889)")
 
 
+def zenoh_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh peer to connect to, e.g. tcp/192.168.1.5:7447 (repeatable)")
+    p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    p.add_argument("--no-multicast", action="store_true", help="Zenoh: explicit endpoints only (no LAN scouting)")
+
+
+def zenoh_session(args: argparse.Namespace):
+    from .link.zbus import open_session
+
+    return open_session(tuple(args.zenoh_connect), tuple(args.zenoh_listen), multicast=not args.no_multicast)
+
+
 def web_text(link, bind_host: str) -> str:
     """The browser client's pairing block: QR code of the page URL (one-time token) and the certificate."""
     from .link.net import pairing_address, qr_text
@@ -95,7 +109,19 @@ def cmd_serve(args: argparse.Namespace) -> int:
         reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover),
     )
     link = LinkServer(cfg)
-    port = link.start()
+    session = pub = None
+    if args.zenoh:
+        from .link.zbus import ZenohPublisher
+
+        session = zenoh_session(args)
+        pub = ZenohPublisher(session, args.zenoh, link)
+        link.add_tap(pub)
+    try:
+        port = link.start()
+    except BaseException:
+        if session is not None:
+            session.close()
+        raise
     addr = pairing_address(args.host, port)
     out = sys.stdout
     if port != args.port and args.port != 0:
@@ -103,6 +129,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     out.write(pairing_text(addr) if not args.no_qr else f"connect to: {addr.text}\n")
     if args.web:
         out.write(web_text(link, args.host))
+    if args.zenoh:
+        out.write(f"publishing the phone on Zenoh: {args.zenoh}/phone (clock: {args.zenoh}/clock, "
+                  f"haptics from {args.zenoh}/haptics)\n")
     if args.capture:
         out.write(f"capturing the raw stream to {args.capture}\n")
     out.flush()
@@ -125,6 +154,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
                 last_line = time.monotonic()
     finally:
         link.stop()
+        if session is not None:
+            pub.close()
+            session.close()
         st = link.status()
         out.write(("\n" if tty else "") + f"stopped. {st.accepted} frames taken, drops: {st.drops or 'none'}\n")
         out.flush()
@@ -305,6 +337,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-qr", action="store_true", help="print the address only")
     s.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
     s.add_argument("--status-every", type=float, default=5.0, help="status period [s] when not on a terminal")
+    s.add_argument("--zenoh", metavar="PREFIX", default="",
+                   help="also publish the phone's stream on Zenoh under PREFIX (e.g. teledex/arm1)")
+    zenoh_args(s)
     s.set_defaults(func=cmd_serve)
 
     d = sub.add_parser("demo", help="the embedded default: bundled phone stream -> pipeline -> MuJoCo, headless")
@@ -343,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="every latency/jitter benchmark: results.json, report.md, plots")
     b.add_argument("--quick", action="store_true", help="short run (CI, under a minute)")
     b.add_argument("--out", default="bench-out", help="output folder")
-    b.add_argument("--suite", action="append", help="only these suites (repeatable): link e2e loop arm hand feel franka so101")
+    b.add_argument("--suite", action="append", help="only these suites (repeatable): link e2e loop arm hand feel franka so101 zenoh")
     b.add_argument("--check", metavar="BASELINE.json", help="fail when a ratio regressed past the baseline's margin")
     b.set_defaults(func=cmd_bench)
 

@@ -82,6 +82,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if robot.rate is not None and args.rate is None and abs(pipe.rate - robot.rate) > 1e-9:
         raise ConfigError("rate", pipe.rate, f"{robot.rate:g} Hz for --driver {args.driver} (controller "
                                              f"{pipe.config.name}: set rate = {robot.rate:g})")
+    if args.source != "link" and not (args.source.startswith("zenoh:") and len(args.source) > 6):
+        raise ConfigError("--source", args.source, "link, or zenoh:PREFIX (the prefix a `serve --zenoh` publishes)")
     try:
         out = open(args.out, "x", encoding="utf-8") if args.out else None  # never overwrite someone's data
     except FileExistsError:
@@ -90,12 +92,21 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ConfigError("--out", args.out, f"a file that can be created ({exc.strerror})") from None
     link = None
     feed = None
+    zfeed = session = None
     try:
         robot.connect()
         q0 = check_start(pipe, robot)
         pipe.reset(q0)
         clock = __import__("time").monotonic
-        if args.trace:
+        if args.source.startswith("zenoh:"):
+            from .cli import zenoh_session
+            from .link.zbus import ZenohFeed
+
+            prefix = args.source[len("zenoh:"):]
+            session = zenoh_session(args)
+            feed = zfeed = ZenohFeed(session, prefix, clock=clock)
+            where = f"Zenoh {prefix}/phone (ticks on {prefix}/ticks)"
+        elif args.trace:
             from .link.trace import read_trace
 
             feed = TraceFeed(read_trace(args.trace, events=True), clock)
@@ -139,7 +150,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             st, cmd = loop.state, loop.command
             if notify is not None:
                 notify(tick)
-            if out is not None:
+            if out is not None or zfeed is not None:
                 line = tick.to_json()
                 if st is not None:
                     line["q_measured"] = st.q.tolist()
@@ -147,7 +158,10 @@ def cmd_run(args: argparse.Namespace) -> int:
                 line["sent"] = bool(cmd.sent) if cmd is not None else False
                 if cmd is not None and cmd.limited:
                     line["q_sent"] = cmd.q.tolist()  # the robot's own limits changed the step
-                out.write(json.dumps(line, separators=(",", ":")) + "\n")
+                if out is not None:
+                    out.write(json.dumps(line, separators=(",", ":")) + "\n")
+                if zfeed is not None:
+                    zfeed.publish_tick(line)
             if isinstance(feed, TraceFeed) and feed.done.is_set() and args.duration == 0 \
                     and tick.t - feed.end_time > args.tail:
                 loop.stop_event.set()
@@ -165,6 +179,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             feed.stop()
         if link is not None:
             link.stop()
+        if zfeed is not None:
+            zfeed.close()
+            session.close()
         robot.disconnect()
         if out is not None:
             out.close()
@@ -195,12 +212,17 @@ def add_run_parser(sub) -> None:
     r.add_argument("--realtime", choices=("enforce", "ignore"), default="enforce",
                    help="libfranka's real-time check: enforce (a real robot) or ignore (a simulator only)")
     r.add_argument("--trace", metavar="TRACE.jsonl", help="play this recorded stream in real time instead of the phone")
+    r.add_argument("--source", default="link", metavar="link|zenoh:PREFIX",
+                   help="the phone's stream: this machine's link (default) or a `serve --zenoh PREFIX` elsewhere")
     r.add_argument("--tail", type=float, default=1.0, help="--trace: seconds run after the trace ends")
     r.add_argument("--out", metavar="TICKS.jsonl", help="write one line per tick (a new file: never overwritten)")
     r.add_argument("--dry-run", action="store_true", help="connect, read and compute, never send a command")
     r.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
     r.add_argument("--quiet", action="store_true", help="no status line")
     _link_args(r, host_flag="--bind", port_flag="--link-port")
+    from .cli import zenoh_args
+
+    zenoh_args(r)
     r.add_argument("--capture", metavar="FILE.jsonl", help="also record the raw phone stream")
     r.add_argument("--no-qr", action="store_true")
     r.set_defaults(func=cmd_run)

@@ -229,7 +229,17 @@ def test_ctrl_c_brakes_to_rest_then_ends_the_motion(sim, tmp_path):
 
         th = threading.Thread(target=keep_moving, daemon=True)
         th.start()
-        time.sleep(2.3)
+        t_end = time.monotonic() + 30
+        moving = False
+        while not moving and time.monotonic() < t_end:  # until the arm is following, fast
+            time.sleep(0.1)
+            lines = out.read_text().splitlines()[-5:] if out.exists() else []
+            try:
+                moving = any(json.loads(x)["status"] == "tracking" and max(map(abs, json.loads(x)["dq"])) > 0.05
+                             for x in lines[:-1])
+            except ValueError:
+                pass
+        assert moving, "the arm never followed the phone"
         proc.send_signal(signal.SIGINT)
         t_sig = time.monotonic()
         stdout, err = proc.communicate(timeout=15)

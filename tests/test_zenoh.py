@@ -1,0 +1,192 @@
+"""Beyond one machine: the phone server and the controller as separate processes over real Zenoh sessions
+(peer mode, loopback endpoints), and the consumer's safety rules on real sessions in-process."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("zenoh")
+
+from teledex_rt.link.phone import ScriptedPhone, app_frame  # noqa: E402
+from teledex_rt.link.zbus import ZenohFeed, ZenohPublisher, open_session  # noqa: E402
+from teledex_rt.link.wire import Sample  # noqa: E402
+
+CLI = [sys.executable, "-m", "teledex_rt.cli"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def serve(prefix: str, port: int, zport: int) -> subprocess.Popen:
+    return subprocess.Popen(CLI + ["serve", "--host", "127.0.0.1", "--port", str(port), "--no-qr", "--zenoh", prefix,
+                                   "--zenoh-listen", f"tcp/127.0.0.1:{zport}", "--no-multicast"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def phone_at(port: int, timeout: float = 20.0) -> ScriptedPhone:
+    t_end = time.monotonic() + timeout
+    while True:
+        try:
+            return ScriptedPhone(f"ws://127.0.0.1:{port}").connect()
+        except OSError:
+            if time.monotonic() > t_end:
+                raise
+            time.sleep(0.1)
+
+
+def test_phone_server_and_controller_on_two_processes(tmp_path):
+    """The robot follows the phone through Zenoh; killing the phone's server holds within stale_after;
+    a restarted server re-anchors without a jump."""
+    prefix, port, zport = "teledex/arm1", free_port(), free_port()
+    out = tmp_path / "ticks.jsonl"
+    server = serve(prefix, port, zport)
+    ctrl = subprocess.Popen(CLI + ["run", "--robot", "xarm7", "--driver", "sim", "--source", f"zenoh:{prefix}",
+                                   "--zenoh-connect", f"tcp/127.0.0.1:{zport}", "--no-multicast", "--duration", "14",
+                                   "--out", str(out), "--quiet", "--no-qr", "--link-port", str(free_port())],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, MUJOCO_GL="egl"))
+    R = np.eye(3)
+    try:
+        phone = phone_at(port)
+        time.sleep(1.5)  # the controller's clock estimate
+        phone.play([app_frame(R, [0, 0, 0])] * 20)
+        phone.play([app_frame(R, [0, 0.05 * min(1.0, i / 60), 0], button=True) for i in range(150)])
+        server.send_signal(signal.SIGKILL)  # the phone's machine dies mid-stream
+        t_kill = time.monotonic()
+        server.wait()
+        phone.close()
+        time.sleep(1.0)
+        server = serve(prefix, port, zport)  # it comes back
+        phone = phone_at(port)
+        time.sleep(1.5)  # the controller dates the new server's clock before it follows it
+        phone.play([app_frame(R, [0, 0, 0])] * 30)  # released: re-engaging needs a press
+        phone.play([app_frame(R, [0, 0.03 * min(1.0, i / 60), 0], button=True) for i in range(150)])
+        phone.close()
+        _, err = ctrl.communicate(timeout=30)
+    finally:
+        ctrl.kill()
+        server.kill()
+    assert ctrl.returncode == 0, err
+    ticks = [json.loads(x) for x in out.read_text().splitlines()]
+    t = np.array([x["t"] for x in ticks])
+    ee = np.array([x["ee_pos"] for x in ticks])
+    status = [x["status"] for x in ticks]
+    k0 = status.index("tracking")
+    # followed: 5 cm up (the phone's +y is the xArm's +z) before the kill
+    before = np.flatnonzero(t < t_kill)[-1]
+    np.testing.assert_allclose(ee[before] - ee[k0], [0, 0, 0.05], atol=0.008)
+    # held within stale_after (0.2 s) of the kill (the monotonic clock is the machine's: same in both processes)
+    held = [i for i in range(before, len(ticks)) if ticks[i]["reason"] == "stale stream"]
+    assert held and t[held[0]] - t_kill < 0.2 + 0.1
+    # re-anchored on the restarted server: tracking again, and never a jump
+    again = [i for i in range(held[0], len(ticks)) if status[i] == "tracking"]
+    assert again
+    np.testing.assert_allclose(ee[again[-1]] - ee[again[0]], [0, 0, 0.03], atol=0.008)
+    steps = np.linalg.norm(np.diff(ee, axis=0), axis=1)
+    assert steps.max() < 0.002  # [m] per 2 ms tick
+
+
+class _Link:
+    """The publisher's side needs only a clock (offset by ``skew`` [s] from ours) and vibrate."""
+
+    def __init__(self, skew: float = 0.0):
+        self.skew, self.vibrations = skew, []
+
+    def now(self) -> float:
+        return time.monotonic() + self.skew
+
+    def vibrate(self, duration, intensity, sharpness):
+        from teledex_rt.link.server import _check_range
+
+        _check_range("vibrate.duration", duration, 0.0, 5.0)
+        self.vibrations.append((duration, intensity, sharpness))
+
+
+def _sessions():
+    zport = free_port()
+    a = open_session(listen=(f"tcp/127.0.0.1:{zport}",), multicast=False)
+    b = open_session(connect=(f"tcp/127.0.0.1:{zport}",), multicast=False)
+    return a, b
+
+
+def _frame(pub: ZenohPublisher, link: _Link, y: float, age: float = 0.0) -> None:
+    msg = app_frame(np.eye(3), [0.0, y, 0.0], button=True)
+    pub.frame(link.now() - age, json.dumps(msg), msg)
+
+
+def _samples(feed: ZenohFeed, timeout: float = 1.0) -> list:
+    time.sleep(timeout)
+    return [x for x in feed.drain() if isinstance(x, Sample)]
+
+
+def test_the_consumer_judges_age_on_its_own_clock_and_follows_one_server():
+    a, b = _sessions()
+    try:
+        skewed = _Link(skew=100.0)  # the phone server's clock is 100 s off ours
+        pub = ZenohPublisher(a, "teledex/r", skewed)
+        feed = ZenohFeed(b, "teledex/r")
+        t_end = time.monotonic() + 5
+        while feed.offset is None and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert feed.offset == pytest.approx(100.0, abs=0.01)
+        pub.event(skewed.now(), "connect", "10.0.0.9:5000")
+        _frame(pub, skewed, 0.01)
+        _frame(pub, skewed, 0.02, age=0.5)  # a frame that took 0.5 s to arrive: old on our clock too
+        got = _samples(feed)
+        assert len(got) == 2
+        assert abs(got[0].t - time.monotonic()) < 1.2  # stamped on our clock
+        assert got[0].t - got[1].t == pytest.approx(0.5, abs=0.05)
+        # a second server on the same key is ignored while the first is alive
+        other = ZenohPublisher(a, "teledex/r", _Link())
+        _frame(other, skewed, 0.5)
+        _frame(pub, skewed, 0.03)
+        got = _samples(feed, 0.5)
+        assert [round(float(s.position[1]), 3) for s in got] == [0.03]
+        assert any("second server" in k for k in feed.drops.snapshot())
+        # the haptics flow back to the phone's server; a hostile request is dropped and counted
+        feed.vibrate(0.2, 1.0, 0.5)
+        b.declare_publisher("teledex/r/haptics").put(b'{"v": 1, "duration": 99}')
+        time.sleep(0.5)
+        assert skewed.vibrations == [(0.2, 1.0, 0.5)] and pub.haptics_dropped == 1
+        feed.close()
+        pub.close()
+        other.close()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_garbage_on_the_key_is_dropped_and_counted():
+    a, b = _sessions()
+    try:
+        link = _Link()
+        pub = ZenohPublisher(a, "teledex/g", link)
+        feed = ZenohFeed(b, "teledex/g")
+        t_end = time.monotonic() + 5
+        while feed.offset is None and time.monotonic() < t_end:
+            time.sleep(0.05)
+        raw = a.declare_publisher("teledex/g/phone")
+        for payload in (b"\xff\xfe", b"[1, 2]", b'{"v": 2, "t": 1}', b'{"v": 1, "t": 1, "src": "x", "seq": 1, '
+                        b'"msg": {"position": [NaN, 0, 0]}}', b"{" * 5000):
+            raw.put(payload)
+        _frame(pub, link, 0.01)
+        got = _samples(feed)
+        assert len(got) == 1  # the real frame only; nothing crashed
+        assert sum(feed.drops.snapshot().values()) >= 5
+        feed.close()
+        pub.close()
+    finally:
+        a.close()
+        b.close()
