@@ -90,7 +90,7 @@ def run(quick: bool = False) -> dict:
     link.stop()
     a.close()
     b.close()
-    t0 = link.clock_origin()
+    t0 = link.clock_origin
     # the link's arrival time (its clock) -> our monotonic clock
     arr_local = [(t_link + t0, got) for t_link, got in local.values()]
     lat_local = [got - arr for arr, got in arr_local]
