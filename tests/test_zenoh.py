@@ -190,3 +190,38 @@ def test_garbage_on_the_key_is_dropped_and_counted():
     finally:
         a.close()
         b.close()
+
+
+def test_the_recorder_on_its_own_process_records_what_a_local_recording_would(tmp_path):
+    """`record --source zenoh:PREFIX` beside `serve --zenoh PREFIX`: the episode's session log is the
+    phone's stream (re-dated), and replay-episode reproduces the recording exactly from it."""
+    import h5py
+
+    prefix, port, zport = "teledex/rec1", free_port(), free_port()
+    out = tmp_path / "demos.hdf5"
+    server = serve(prefix, port, zport)
+    rec = subprocess.Popen(CLI + ["record", "--robot", "xarm7", "--source", f"zenoh:{prefix}", "--zenoh-connect",
+                                  f"tcp/127.0.0.1:{zport}", "--no-multicast", "--out", str(out), "--duration", "6",
+                                  "--no-qr", "--port", str(free_port())],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, MUJOCO_GL="egl"))
+    R = np.eye(3)
+    try:
+        phone = phone_at(port)
+        time.sleep(1.5)
+        phone.play([app_frame(R, [0, 0, 0])] * 20)
+        phone.play([app_frame(R, [0, 0.04 * min(1.0, i / 60), 0], button=True, button_secondary=(i < 10))
+                    for i in range(120)])  # the secondary button starts an episode
+        phone.play([app_frame(R, [0, 0.04, 0], button=True, button_secondary=(i < 10)) for i in range(40)])  # ... ends it
+        phone.close()
+        stdout, err = rec.communicate(timeout=30)
+    finally:
+        rec.kill()
+        server.kill()
+    assert rec.returncode == 0, stdout + err
+    assert "demo_0" in stdout, stdout
+    with h5py.File(out, "r") as f:
+        ee = f["data/demo_0/obs/ee_pos"][()]
+    assert ee[-1][2] - ee[0][2] > 0.02  # the episode holds the motion
+    r = subprocess.run(CLI + ["replay-episode", str(out), "--episode", "0"], capture_output=True, text=True,
+                       timeout=120, env=dict(os.environ, MUJOCO_GL="egl"))
+    assert r.returncode == 0 and "exact match" in r.stdout, r.stdout + r.stderr

@@ -68,6 +68,9 @@ def open_session(connect: tuple[str, ...] = (), listen: tuple[str, ...] = (), mu
     c.insert_json5("mode", '"peer"')
     if connect:
         c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        # a peer that went away (a restarted server, a partition that heals) is dialled again within 1 s
+        c.insert_json5("connect/retry", json.dumps({"period_init_ms": 250, "period_max_ms": 1000,
+                                                   "period_increase_factor": 2}))
     if listen:
         c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     c.insert_json5("scouting/multicast/enabled", "true" if multicast else "false")
@@ -144,12 +147,16 @@ class ZenohFeed:
     """
 
     def __init__(self, session, prefix: str, clock: Callable[[], float] = time.monotonic, grace: float = 3.0,
-                 limits: WireLimits | None = None):
+                 limits: WireLimits | None = None, sink=None):
         from ..loop import LinkFeed
 
         self.prefix, self.clock, self.grace = prefix.rstrip("/"), clock, float(grace)
         self.session = session
-        self.feed = LinkFeed(maxlen=1024)
+        #: where the items go: a LinkFeed (default), or a RecordingFeed (it also gets each frame's and
+        #: event's trace line, re-dated, as from a local link's tap)
+        self.feed = sink if sink is not None else LinkFeed(maxlen=1024)
+        self._tap = hasattr(self.feed, "frame") and hasattr(self.feed, "event")
+        self._sink_lock = threading.Lock()
         self.parser = FrameParser(limits or WireLimits())
         self.drops = DropCounter()
         self._lock = threading.Lock()
@@ -222,7 +229,7 @@ class ZenohFeed:
             return
         src, seq = str(obj.get("src", "")), obj.get("seq")
         now = self.clock()
-        items = []
+        items = []  # (trace line for a recording sink or None, item or None)
         with self._lock:
             if src != self._src:
                 if self._src is not None and now - self._last_heard < self.grace:
@@ -232,7 +239,8 @@ class ZenohFeed:
                     self.drops.count("zenoh: no clock estimate yet", f"src {src}")
                     return
                 if self._src is not None and self._remote_open:  # the old server went silent: its phone is gone
-                    items.append(LinkEvent(now, "disconnect", self._peer, self._conn, 1006))
+                    items.append((("event", now, "disconnect", self._peer, 1006),
+                                  LinkEvent(now, "disconnect", self._peer, self._conn, 1006)))
                 self._src, self._seq, self._remote_open = src, 0, False
                 self._estimate()
                 log.info("zenoh: following server %s on %s", src, self.prefix)
@@ -248,24 +256,34 @@ class ZenohFeed:
                     self._conn += 1
                     self._peer = str(obj.get("peer", ""))
                     self._remote_open = True
-                    items.append(LinkEvent(t, "connect", self._peer, self._conn))
+                    items.append((("event", t, "connect", self._peer, None), LinkEvent(t, "connect", self._peer, self._conn)))
                 elif kind == "disconnect":
                     self._remote_open = False
-                    items.append(LinkEvent(t, "disconnect", self._peer, self._conn, obj.get("code")))
+                    code = obj.get("code") if isinstance(obj.get("code"), int) else None
+                    items.append((("event", t, "disconnect", self._peer, code),
+                                  LinkEvent(t, "disconnect", self._peer, self._conn, code)))
             elif "msg" in obj:
                 out = self.parser.parse_message(obj["msg"], t, self._conn, self._peer)
                 if out.sample is None:
                     self.drops.count(out.reason, out.detail)
-                else:
-                    items.append(out.sample)
+                items.append((("frame", t, obj["msg"]), out.sample))
             else:
                 self.drops.count("zenoh: a frame the server dropped")
-        for it in items:
-            if isinstance(it, LinkEvent):
-                (self.feed.on_connect(it.peer, it.conn) if it.kind == "connect"
-                 else self.feed.on_disconnect(it.peer, it.conn, it.code))
-            else:
-                self.feed.on_sample(it)
+        with self._sink_lock:  # the tap's line first, then the item (as the local link does)
+            for line, it in items:
+                if self._tap:
+                    if line[0] == "frame":
+                        try:
+                            self.feed.frame(line[1], json.dumps(line[2], allow_nan=False), line[2])
+                        except ValueError:
+                            pass
+                    else:
+                        self.feed.event(*line[1:])
+                if isinstance(it, LinkEvent):
+                    (self.feed.on_connect(it.peer, it.conn) if it.kind == "connect"
+                     else self.feed.on_disconnect(it.peer, it.conn, it.code))
+                elif it is not None:
+                    self.feed.on_sample(it)
 
     # ---- back to the phone, and out ------------------------------------------------------------------
     def vibrate(self, duration: float = 0.1, intensity: float = 1.0, sharpness: float = 1.0) -> bool:

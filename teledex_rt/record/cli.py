@@ -114,25 +114,48 @@ def cmd_record(args: argparse.Namespace) -> int:
     from .operator import KeyboardInput
     from .session import RecordingFeed, RecordingLinkServer
 
+    if args.source != "link" and not (args.source.startswith("zenoh:") and len(args.source) > 6):
+        raise ConfigError("--source", args.source, "link, or zenoh:PREFIX (the prefix a `serve --zenoh` publishes)")
     pipe, settings, robot, cameras, demo = _build(args)
     feed = RecordingFeed(capture=args.capture)
-    link = RecordingLinkServer(LinkConfig(host=args.host, port=args.port,
-                                          stale_after=pipe.config.supervisor.stale_after,
-                                          second_phone=args.second_phone, allow=tuple(args.allow),
-                                          next_free_port=args.next_free_port,
-                                          reconnect_grace=args.reconnect_grace,
-                                          takeover=tuple(args.takeover), web=args.web, web_port=args.web_port), feed)
-    keyboard = KeyboardInput() if settings.keyboard else None
-    rec = Recorder(pipe, robot, demo, settings, task=args.task, vibrate=link.vibrate, cameras=cameras,
-                   keyboard=keyboard, script=script, notify=_say)
-    loop = ControlLoop(pipe, feed, robot, clock=link.now, start_from_measured=False)  # started at connect
+    link = zfeed = zsession = None
     try:
-        port = link.start()
+        if args.source.startswith("zenoh:"):  # the phone's server is elsewhere: its stream over Zenoh
+            import time
+
+            from ..cli import zenoh_session
+            from ..link.zbus import ZenohFeed
+
+            zsession = zenoh_session(args)
+            zfeed = ZenohFeed(zsession, args.source[len("zenoh:"):], sink=feed)
+            vibrate, clock = zfeed.vibrate, time.monotonic
+        else:
+            link = RecordingLinkServer(LinkConfig(host=args.host, port=args.port,
+                                                  stale_after=pipe.config.supervisor.stale_after,
+                                                  second_phone=args.second_phone, allow=tuple(args.allow),
+                                                  next_free_port=args.next_free_port,
+                                                  reconnect_grace=args.reconnect_grace,
+                                                  takeover=tuple(args.takeover), web=args.web,
+                                                  web_port=args.web_port), feed)
+            vibrate, clock = link.vibrate, link.now
     except BaseException:
-        rec.finish()
+        demo.close()
+        robot.disconnect()
         raise
-    _say(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {args.host}:{port}")
-    _say(f"listening on port {port}; recording to {args.out}; task: {args.task or '-'}")
+    keyboard = KeyboardInput() if settings.keyboard else None
+    rec = Recorder(pipe, robot, demo, settings, task=args.task, vibrate=vibrate, cameras=cameras,
+                   keyboard=keyboard, script=script, notify=_say)
+    loop = ControlLoop(pipe, feed, robot, clock=clock, start_from_measured=False)  # started at connect
+    if link is not None:
+        try:
+            port = link.start()
+        except BaseException:
+            rec.finish()
+            raise
+        _say(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {args.host}:{port}")
+        _say(f"listening on port {port}; recording to {args.out}; task: {args.task or '-'}")
+    else:
+        _say(f"following Zenoh {args.source[len('zenoh:'):]}/phone; recording to {args.out}; task: {args.task or '-'}")
     b = settings.buttons
     binds = ", ".join(f"{a} = {bd.text()}" for a, bd in b.bindings.items()) or "none"
     keys = " keys: s start, e end (keep), d discard, q quit;" if keyboard is not None and keyboard.start() else ""
@@ -142,9 +165,9 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     from ..cli import StateNotifier, web_text
 
-    if args.web:
+    if args.web and link is not None:
         _say(web_text(link, args.host))
-    notify = StateNotifier(link)
+    notify = StateNotifier(link) if link is not None else (lambda tick: None)
 
     def on_tick(tick):
         notify(tick)
@@ -159,7 +182,12 @@ def cmd_record(args: argparse.Namespace) -> int:
     finally:
         if keyboard is not None:
             keyboard.stop()
-        link.stop()
+        if link is not None:
+            link.stop()
+        else:
+            zfeed.close()
+            zsession.close()
+            feed.close()
         summary = rec.finish()
         robot.disconnect()
     _say(summary.text() + f" -> {args.out}")
@@ -204,11 +232,16 @@ def add_record_parsers(sub) -> None:
     r.add_argument("--capture", metavar="FILE.jsonl", help="live: also write the raw stream to a trace")
     r.add_argument("--no-qr", action="store_true")
     r.add_argument("--duration", type=float, default=0.0, help="live: stop after this many seconds (0: Ctrl-C)")
+    r.add_argument("--source", default="link", metavar="link|zenoh:PREFIX",
+                   help="live: the phone's stream from this machine's link (default) or a `serve --zenoh PREFIX`")
     r.add_argument("--driver", choices=("sim", "franka"), default="sim",
                    help="sim (MuJoCo, default) or franka (a real arm through pylibfranka, measured state recorded)")
     r.add_argument("--robot-host", dest="robot_host", default="", help="--driver franka: the robot's address")
     r.add_argument("--realtime", choices=("enforce", "ignore"), default="enforce",
                    help="--driver franka: libfranka's real-time check (ignore: a simulator only)")
+    from ..cli import zenoh_args
+
+    zenoh_args(r)
     r.set_defaults(func=cmd_record)
 
     p = sub.add_parser("replay-episode", help="re-run an episode's phone stream through the pipeline and compare")
