@@ -1,11 +1,22 @@
 """teledex-rt: the robot side of phone-based dexterous teleoperation."""
 
+import importlib
+
 from .errors import ConfigError, LinkError, PortInUseError, TeledexError, TraceError
-from .handlers import MujocoHandler
-from .link import LinkConfig, LinkServer, Sample, read_trace
-from .session import Session
 
 __version__ = "0.1.0"
+
+_WHERE = {"MujocoHandler": "handlers", "LinkConfig": "link", "LinkServer": "link", "Sample": "link",
+          "read_trace": "link", "Session": "session"}
+
+
+def __getattr__(name: str):
+    """Lazy: ``import teledex_rt`` (and every stage below it) loads no link server, no MuJoCo until asked;
+    ``teledex_rt.Session`` / ``import teledex_rt as teledex`` work as before."""
+    if name in _WHERE:
+        return getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "ConfigError",

@@ -5,32 +5,22 @@
     q = rt.retarget(sample.world_landmarks)              # (16,) [rad], never raises
 """
 
-from .calibrate import CalibrationResult, calibrate_scaling, robot_reach
-from .config import HANDS_DIR, HandConfig, hand_presets
-from .kinematics import HandModel
-from .landmarks import (
-    LandmarkError,
-    WristFrame,
-    landmarks_to_wrist,
-    landmarks_to_wrist_sequence,
-    wrist_frame,
-)
-from .retarget import RetargetResult, Retargeter, RetargetStatus
+import importlib
 
-__all__ = [
-    "CalibrationResult",
-    "HANDS_DIR",
-    "HandConfig",
-    "HandModel",
-    "LandmarkError",
-    "RetargetResult",
-    "RetargetStatus",
-    "Retargeter",
-    "WristFrame",
-    "calibrate_scaling",
-    "hand_presets",
-    "landmarks_to_wrist",
-    "landmarks_to_wrist_sequence",
-    "robot_reach",
-    "wrist_frame",
-]
+_WHERE = {
+    "CalibrationResult": "calibrate", "calibrate_scaling": "calibrate", "robot_reach": "calibrate",
+    "HANDS_DIR": "config", "HandConfig": "config", "hand_presets": "config", "HandModel": "kinematics",
+    "LandmarkError": "landmarks", "WristFrame": "landmarks", "landmarks_to_wrist": "landmarks",
+    "landmarks_to_wrist_sequence": "landmarks", "wrist_frame": "landmarks",
+    "RetargetResult": "retarget", "Retargeter": "retarget", "RetargetStatus": "retarget",
+}
+
+
+def __getattr__(name: str):
+    """Lazy: the hand's CLI parser loads no Pinocchio; ``from teledex_rt.hand import Retargeter`` works as before."""
+    if name in _WHERE:
+        return getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = sorted(_WHERE)

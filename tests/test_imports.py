@@ -1,0 +1,41 @@
+"""Each room imports only what it uses: the stages load no network, no MuJoCo, no HDF5; the CLI's parser
+loads none of the heavy libraries (``teledex-rt --help`` answers at once). Fresh interpreters."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+HEAVY_FOR_STAGES = ("websockets", "teledex_rt.link.server", "mujoco", "h5py")
+HEAVY_FOR_HELP = ("scipy", "filterpy", "mujoco", "h5py", "pinocchio", "websockets", "numba", "proxsuite")
+
+
+def _loaded(code: str, names) -> list:
+    out = subprocess.run([sys.executable, "-c", code + f"\nimport sys, json\nprint(json.dumps([m for m in {list(names)!r} "
+                          "if m in sys.modules]))"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("module", ["teledex_rt", "teledex_rt.ik", "teledex_rt.filter", "teledex_rt.trajectory",
+                                    "teledex_rt.mapping", "teledex_rt.hand", "teledex_rt.hand.retarget",
+                                    "teledex_rt.pipeline", "teledex_rt.link.wire", "teledex_rt.link.trace"])
+def test_a_stage_loads_no_network_no_mujoco_no_hdf5(module):
+    assert _loaded(f"import {module}", HEAVY_FOR_STAGES) == []
+
+
+def test_the_cli_parser_loads_no_heavy_library():
+    assert _loaded("import teledex_rt.cli as c\nc.build_parser().format_help()", HEAVY_FOR_HELP) == []
+
+
+def test_the_lazy_names_still_work():
+    import teledex_rt
+    import teledex_rt.hand
+    import teledex_rt.link
+
+    assert teledex_rt.Session.__name__ == "Session" and teledex_rt.read_trace.__name__ == "read_trace"
+    assert teledex_rt.hand.Retargeter.__name__ == "Retargeter"
+    assert teledex_rt.link.LinkServer.__name__ == "LinkServer"
+    with pytest.raises(AttributeError):
+        teledex_rt.no_such_thing  # noqa: B018
