@@ -270,5 +270,13 @@ def run(quick: bool, out_dir: str, suites: tuple[str, ...] = SUITES, check_path:
             stream.write("REGRESSION:\n" + "\n".join(f"  {x}" for x in failures) + "\n")
             rc = 1
         else:
-            stream.write(f"ratios within the margins of {check_path}\n")
+            ratios = {k for r in results.values() for k in r.get("ratios", {})}
+            with open(check_path) as f:
+                ref = set(json.load(f).get("ratios", {}))
+            compared = len(ratios & ref)
+            if compared == 0:
+                stream.write(f"no ratio of {check_path} was measured in this run: nothing compared\n")
+                rc = 1
+            else:
+                stream.write(f"{compared} of {len(ref)} ratios of {check_path} measured, all within the margins\n")
     return rc

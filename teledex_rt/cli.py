@@ -194,6 +194,13 @@ def _headless_gl() -> None:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     _headless_gl()
+    out_folder("--out", args.out)
+    if not (0.05 <= args.speed <= 20.0):
+        raise ConfigError("--speed", args.speed, "a playback speed in [0.05, 20]")
+    if args.link and args.robot != "xarm7":
+        raise ConfigError("--robot", args.robot, "xarm7 with --link (the Session demo drives a mocap body, no robot)")
+    if args.link and args.hand:
+        raise ConfigError("--hand", True, "without --link (the hand demo is the arm pipeline's)")
     if args.link:
         from .demo import run_link_demo
 
@@ -201,7 +208,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     else:
         from .demo import run_arm_demo
 
-        robot = "xarm7_allegro" if args.hand and args.robot == "xarm7" else args.robot
+        if args.hand and args.robot != "xarm7":
+            raise ConfigError("--hand", True, "with --robot xarm7 (the shipped hand is the Allegro on the xArm7)")
+        robot = "xarm7_allegro" if args.hand else args.robot
         summary = run_arm_demo(out_dir=args.out, robot=robot, render=not args.no_render)
     print(summary.text())
     return 0 if summary.ok else 1
@@ -223,6 +232,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from .link.trace import read_trace
 
     _headless_gl()
+    out_file("--out", args.out)
     pipe = _pipeline(args)
     robot = None
     if not args.no_sim:
@@ -232,6 +242,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from .loop import replay
 
     items = list(read_trace(args.trace, events=True))
+    if not any(not hasattr(it, "kind") for it in items):
+        raise ConfigError("trace", args.trace, "a trace with phone samples (this one has none: "
+                                               "is it a `serve --capture` file?)")
     times = []
     n = 0
     with open(args.out, "w", encoding="utf-8") as f:
@@ -241,7 +254,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             n += 1
     c = pipe.counters
     tt = np.array(times or [0.0]) * 1e6
-    print(f"{n} ticks at {pipe.rate:.0f} Hz written to {args.out}; engaged {c.engagements}x, holds {c.holds or 'none'},"
+    print(f"{n} ticks at {pipe.rate:.0f} Hz written to {args.out}; engaged {c.engagements}x, holds {c.holds_text()},"
           f" jumps gated {c.jumps}, IK fallbacks {c.ik_fallbacks}; tick median {np.median(tt):.0f} us,"
           f" p99 {np.percentile(tt, 99):.0f} us", file=sys.stderr)
     if robot is not None:
@@ -271,7 +284,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
                                  web=args.web, web_port=args.web_port))
     feed = link.add_listener(LinkFeed())
     port = link.start()
-    print(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {args.host}:{port}")
+    print(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {pairing_address(args.host, port).text}")
     if args.web:
         print(web_text(link, args.host), flush=True)
     notify = StateNotifier(link)
@@ -296,7 +309,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
             last[0] = tick.t
         if tick.t - last[0] > 1.0 and viewer is None:
             last[0] = tick.t
-            sys.stdout.write(f"\r{tick.status.value:<8} {tick.reason:<18} | {link.status().line()}")
+            line = f"{tick.status.value:<8} {tick.reason:<18} | {link.status().line()}"
+            sys.stdout.write(f"\r\x1b[2K{line}" if sys.stdout.isatty() else line + "\n")  # a log file: one per line
             sys.stdout.flush()
 
     try:
@@ -311,7 +325,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     p, _ = pipe.model.fk(pipe.q)
     print(f"\n{st['ticks']} ticks, {st['misses']} deadline misses, period median {st['period_median_s'] * 1e3:.3f} ms,"
           f" p99 {st['period_p99_s'] * 1e3:.3f} ms; {c.samples} samples, engaged {c.engagements}x,"
-          f" holds {c.holds or 'none'}; final EE position {np.round(p, 4).tolist()} m")
+          f" holds {c.holds_text()}; final EE position {np.round(p, 4).tolist()} m")
     return 0
 
 
@@ -329,6 +343,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="teledex-rt", description="Robot-side runtime for phone teleoperation.")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: everything)")
+    from . import __version__
+
+    p.add_argument("--version", action="version", version=f"teledex-rt {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("serve", help="run the phone link alone: QR code, then a live status line")
@@ -400,7 +417,30 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("trace", help="summarise a trace file")
     t.add_argument("trace")
     t.set_defaults(func=cmd_trace)
+    for sp in sub.choices.values():  # `teledex-rt serve -v` as well as `teledex-rt -v serve`
+        sp.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                        help="more log output (-vv: everything)")
     return p
+
+
+def out_file(field: str, path: str) -> str:
+    """An output file's path, checked where it enters: its folder exists, and it is not a folder."""
+    if os.path.isdir(path):
+        raise ConfigError(field, path, "a file path (this is a folder)")
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(parent):
+        raise ConfigError(field, path, f"a path in an existing folder ({parent} does not exist)")
+    return path
+
+
+def out_folder(field: str, path: str) -> str:
+    """An output folder: made if missing (its parent must exist); an existing file is refused."""
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise ConfigError(field, path, "a folder (this is a file)")
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(parent):
+        raise ConfigError(field, path, f"a folder in an existing folder ({parent} does not exist)")
+    return path
 
 
 def main(argv: list[str] | None = None) -> int:

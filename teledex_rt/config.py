@@ -29,8 +29,12 @@ def _presets(folder: Path) -> list[str]:
 def load_toml(name_or_path: str | os.PathLike, folder: Path, what: str) -> tuple[dict, Path]:
     """Read ``folder/<name>.toml`` or a path ending in .toml."""
     s = os.fspath(name_or_path)
-    path = Path(s) if s.endswith(".toml") or os.sep in s else folder / f"{s}.toml"
+    given_path = s.endswith(".toml") or os.sep in s
+    path = Path(s) if given_path else folder / f"{s}.toml"
     if not path.is_file():
+        if given_path:
+            why = "a directory, not a file" if path.is_dir() else "no such file"
+            raise ConfigError(what, s, f"a .toml file that exists ({why}), or one of {', '.join(_presets(folder))}")
         raise ConfigError(what, s, f"one of {', '.join(_presets(folder)) or '(none found)'} or a path to a .toml file")
     try:
         with open(path, "rb") as f:

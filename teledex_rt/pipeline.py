@@ -126,6 +126,10 @@ class Counters:
     trajectory_errors: int = 0
     enable_presses: int = 0  #: released -> pressed edges of the enable input (the robot's fault recovery)
 
+    def holds_text(self) -> str:
+        """The holds as a person reads them: "tracking jump x1, stale stream x2" (or "none")."""
+        return ", ".join(f"{k} x{v}" for k, v in self.holds.items()) or "none"
+
 
 class Pipeline:
     """The whole arm pipeline for one robot.
@@ -139,7 +143,10 @@ class Pipeline:
     def __init__(self, config: ControllerConfig, filter_config: FilterConfig | None = None,
                  rate: float | None = None):
         self.config = config
-        self.rate = float(rate or config.rate)
+        if rate is not None and (isinstance(rate, bool) or not isinstance(rate, (int, float))
+                                 or not math.isfinite(rate) or not 50.0 <= rate <= 4000.0):
+            raise ConfigError("--rate", rate, "a control rate in [50, 4000] Hz (or none: the controller file's)")
+        self.rate = float(config.rate if rate is None else rate)
         self.dt = 1.0 / self.rate
         self.model = KinematicModel(config.model, config.limits)
         home_ee = self.model.kinematics(np.asarray(self.model.home, float)).position

@@ -124,7 +124,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             feed = link.add_listener(LinkFeed())
             clock = link.now
             port = link.start()
-            print(pairing_text(pairing_address(args.bind, port)) if not args.no_qr else f"connect to {args.bind}:{port}",
+            print(pairing_text(pairing_address(args.bind, port)) if not args.no_qr else f"connect to {pairing_address(args.bind, port).text}",
                   flush=True)
             if args.web:
                 from .cli import web_text
@@ -189,7 +189,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     c = pipe.counters
     print(f"{st['ticks']} ticks, {st['misses']} missed periods ({st['lost_cycles']} robot cycles without a command), "
           f"period median {st['period_median_s'] * 1e3:.3f} ms, p99 {st['period_p99_s'] * 1e3:.3f} ms, max "
-          f"{st['period_max_s'] * 1e3:.3f} ms; {c.samples} samples, engaged {c.engagements}x, holds {c.holds or 'none'};"
+          f"{st['period_max_s'] * 1e3:.3f} ms; {c.samples} samples, engaged {c.engagements}x, holds {c.holds_text()};"
           f" robot faults {st['faults']}, recovered {st['recoveries']}, rate-limited commands {st['limited']}",
           flush=True)
     return 0

@@ -50,7 +50,8 @@ def _load(path: str) -> np.ndarray:
     try:
         a = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
-        raise ConfigError("landmarks", path, f"a .npy array of (N, 21, 3) landmarks ({exc})") from None
+        why = "it holds Python objects, which are never loaded" if "allow_pickle" in str(exc) else str(exc)
+        raise ConfigError("landmarks", path, f"a .npy array of (N, 21, 3) landmarks ({why})") from None
     if a.ndim == 2:
         a = a[None]
     if a.ndim != 3 or a.shape[1:] != (21, 3) or len(a) == 0:

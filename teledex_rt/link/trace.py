@@ -150,9 +150,16 @@ class TraceReader:
         parser = FrameParser(self.limits)
         conn = 0
         peer = ""
-        with open(self.path, encoding="utf-8") as f:
-            lines = f.readlines()
+        try:
+            with open(self.path, encoding="utf-8") as f:
+                lines = f.readlines()
+        except UnicodeDecodeError:
+            raise TraceError(f"{self.path} is not a trace: not UTF-8 text (a trace is JSON lines from "
+                             "`teledex-rt serve --capture`)") from None
+        except OSError as exc:
+            raise TraceError(f"cannot read trace {self.path}: {exc.strerror}") from None
         t_prev = -math.inf
+        valid = 0
         for i, line in enumerate(lines, 1):
             if not line.strip():
                 continue
@@ -160,7 +167,11 @@ class TraceReader:
                 obj = decode_json(line, MAX_NESTING + 1)  # a frame's object, one level into the line
                 if not isinstance(obj, dict) or not isinstance(obj.get("t"), (int, float)):
                     raise ValueError("not a trace event (an object with a numeric 't')")
+                valid += 1
             except ValueError as exc:
+                if valid == 0:
+                    raise TraceError(f"{self.path} is not a trace: line {i} is not a trace line ({exc}); a trace is "
+                                     "JSON lines from `teledex-rt serve --capture`") from None
                 if i == len(lines) and not line.endswith("\n"):
                     log.warning("%s: ignoring a truncated last line %d", self.path, i)
                     break

@@ -152,7 +152,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         except BaseException:
             rec.finish()
             raise
-        _say(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {args.host}:{port}")
+        _say(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {pairing_address(args.host, port).text}")
         _say(f"listening on port {port}; recording to {args.out}; task: {args.task or '-'}")
     else:
         _say(f"following Zenoh {args.source[len('zenoh:'):]}/phone; recording to {args.out}; task: {args.task or '-'}")

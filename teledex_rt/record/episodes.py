@@ -347,10 +347,16 @@ def _open_read(path: str):
     """Open an HDF5 file read-only; a file left open for write by a killed SWMR writer is read in SWMR mode."""
     import h5py
 
+    if not os.path.isfile(path):
+        raise RecordingError(f"{path}: no such file" if not os.path.isdir(path) else f"{path} is a folder, "
+                             "not a recording (.hdf5)")
     try:
         return h5py.File(path, "r")
     except OSError:
-        return h5py.File(path, "r", swmr=True)
+        try:
+            return h5py.File(path, "r", swmr=True)
+        except OSError as exc:
+            raise RecordingError(f"{path} is not an HDF5 recording ({str(exc).split('(')[-1].rstrip(')')})") from None
 
 
 class DemoFile:
