@@ -28,8 +28,11 @@ def _parse_script(text: str) -> list[tuple[float, str]]:
         except ValueError:
             tv = None
         if tv is None or a not in ("start", "stop", "discard", "start_stop", "quit"):
-            raise ConfigError("--actions", text, 'comma-separated "T:ACTION", T [s] of trace time, ACTION one of '
-                              "start, stop, discard, start_stop, quit (e.g. \"1.0:start,9.5:stop\")")
+            raise ConfigError("--actions", text, 'comma-separated "T:ACTION", T [s] from the start of the trace (or of '
+                              "the live recording), ACTION one of start, stop, discard, start_stop, quit "
+                              "(e.g. \"1.0:start,9.5:stop\")")
+        if tv < 0:
+            raise ConfigError("--actions", text, "times T >= 0 [s] from the start of the trace or the recording")
         out.append((tv, a))
     return out
 
@@ -96,6 +99,14 @@ def cmd_record(args: argparse.Namespace) -> int:
         from .session import read_trace_lines, run_offline
 
         lines = read_trace_lines(args.from_trace)
+        if not lines:
+            raise ConfigError("--from-trace", args.from_trace, "a trace with phone frames (this one is empty)")
+        t0, span = lines[0][0], lines[-1][0] - lines[0][0]
+        for t, a in script:  # relative to the trace's start (a capture starts at the server's uptime)
+            if t > span + args.tail:
+                _say(f"warning: --actions {t:g}:{a} is after the end of the trace ({span:.2f} s + {args.tail:g} s "
+                     "tail): it will not happen")
+        script = [(t + t0, a) for t, a in script]
         pipe, settings, robot, cameras, demo = _build(args)
         rec = Recorder(pipe, robot, demo, settings, task=args.task, cameras=cameras, script=script, notify=_say)
         try:
@@ -143,8 +154,9 @@ def cmd_record(args: argparse.Namespace) -> int:
         robot.disconnect()
         raise
     keyboard = KeyboardInput() if settings.keyboard else None
+    now = clock()  # --actions are seconds from here
     rec = Recorder(pipe, robot, demo, settings, task=args.task, vibrate=vibrate, cameras=cameras,
-                   keyboard=keyboard, script=script, notify=_say)
+                   keyboard=keyboard, script=[(t + now, a) for t, a in script], notify=_say)
     loop = ControlLoop(pipe, feed, robot, clock=clock, start_from_measured=False)  # started at connect
     if link is not None:
         try:
@@ -227,7 +239,9 @@ def add_record_parsers(sub) -> None:
     r.add_argument("--record-config", default=None, metavar="FILE.toml",
                    help="buttons, cameras, haptics (default: teledex_rt/record/defaults.toml)")
     r.add_argument("--from-trace", metavar="TRACE.jsonl", help="offline: the phone stream from a trace, trace time")
-    r.add_argument("--actions", default="", help='scheduled episode actions "T:ACTION,..." (e.g. "1:start,9:stop")')
+    r.add_argument("--actions", default="",
+                   help='scheduled episode actions "T:ACTION,...", T [s] from the start of the trace or the recording '
+                        '(e.g. "1:start,9:stop")')
     r.add_argument("--tail", type=float, default=1.0, help="--from-trace: seconds ticked after the trace ends")
     r.add_argument("--capture", metavar="FILE.jsonl", help="live: also write the raw stream to a trace")
     r.add_argument("--no-qr", action="store_true")

@@ -17,6 +17,10 @@ The file ``demos.hdf5`` that readers open always has robomimic's layout::
     data/demo_N/obs/<camera>_t         (K,)    its times [s]
     data/demo_N/actions                (T, n [+ m])  commanded joints [rad] (arm, then hand)
     data/demo_N/states                 (T, nq + nv)  MuJoCo qpos | qvel
+    data/demo_N/rewards, dones         (T,)    robomimic's default keys: rewards 0 (teleoperation has none),
+                                       dones 1 at the last sample only
+    mask/train, mask/valid             demo names (bytes): every 10th episode (at least one when there are
+                                       two or more) is valid, the others train; rewritten with each episode
     data/demo_N/phone/t, phone/msg     (P,)    arrival time [s] and the frame as a trace line (JSON text)
     sessions/<id>                      the whole phone stream of a recording session and every tick time:
                                        what ``replay-episode`` re-runs (the pipeline's state at an episode's
@@ -335,6 +339,32 @@ class EpisodeWriter:
                 self.f = None
 
 
+def _add_rewards_dones(g, n: int) -> None:
+    """robomimic's ``rewards`` (zeros) and ``dones`` (1 at the last sample) of an episode of ``n`` samples."""
+    done = np.zeros(n, dtype="u1")
+    if n:
+        done[-1] = 1
+    for key, value in (("rewards", np.zeros(n)), ("dones", done)):
+        if key in g:
+            del g[key]
+        g.create_dataset(key, data=value)
+
+
+def _write_mask(f, names) -> None:
+    """robomimic's ``mask/train`` and ``mask/valid`` (demo names as bytes): every 10th demo is valid (at
+    least one when there are two or more), the rest train."""
+    names = sorted(names, key=lambda d: int(d.split("_")[1]))
+    valid = [d for k, d in enumerate(names) if k % 10 == 9]
+    if not valid and len(names) >= 2:
+        valid = [names[-1]]
+    train = [d for d in names if d not in valid]
+    if "mask" in f:
+        del f["mask"]
+    m = f.create_group("mask")
+    m.create_dataset("train", data=np.array(train, dtype="S16"))
+    m.create_dataset("valid", data=np.array(valid, dtype="S16"))
+
+
 def _copy_group(src, dst_parent, name: str, attrs: dict | None = None) -> None:
     """Copy an HDF5 group (following external links) to ``dst_parent[name]``, then set ``attrs``."""
     src.file.copy(src, dst_parent, name=name, expand_external=True)
@@ -458,6 +488,7 @@ class DemoFile:
                 g = src[ep.group_name]
                 _copy_group(g, dst.require_group("data"), g.name.split("/")[-1],
                             {"num_samples": ep.num_samples, "complete": True})
+                _add_rewards_dones(dst["data"][g.name.split("/")[-1]], ep.num_samples)
             _fsync_file(tmp)
             os.replace(tmp, final)
             _fsync_dir(self.parts)
@@ -504,6 +535,7 @@ class DemoFile:
                     total += int(g[d].attrs.get("num_samples", 0))
                 g.attrs["total"] = total
                 g.attrs["env_args"] = json.dumps(self.env_args)
+                _write_mask(f, list(g))
             _fsync_file(tmp)
             os.replace(tmp, self.path)
             _fsync_dir(os.path.dirname(self.path))
@@ -596,6 +628,7 @@ def recover(path: str | os.PathLike, _locked: bool = False) -> bool:
                         n = int(g["obs/t"].shape[0])
                         _copy_group(g, out.require_group("incomplete"), f"demo_{i}",
                                     {"num_samples": n, "complete": False, "recovered": True})
+                        _add_rewards_dones(out["incomplete"][f"demo_{i}"], n)
                     log.warning("%s: episode demo_%d was open when the recorder stopped: kept as incomplete/demo_%d "
                                 "(%d samples, up to its last flush)", path, i, i, n)
                 except (OSError, KeyError) as exc:
@@ -610,6 +643,7 @@ def recover(path: str | os.PathLike, _locked: bool = False) -> bool:
             for d in data:
                 total += int(data[d].attrs.get("num_samples", 0))
             data.attrs["total"] = total
+            _write_mask(out, list(data))
             if env_args is not None:
                 data.attrs["env_args"] = env_args
         _fsync_file(tmp)
