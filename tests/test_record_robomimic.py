@@ -36,3 +36,49 @@ def test_actions_are_relative_to_the_trace_and_robomimic_keys_are_there(tmp_path
         train = [x.decode() for x in f["mask/train"][()]]
         valid = [x.decode() for x in f["mask/valid"][()]]
         assert sorted(train + valid) == demos and len(valid) == 1
+
+
+def test_live_cameras_never_slow_the_control_loop(tmp_path):
+    """Issue 17: software rendering on the control thread held a live recording at ~5 Hz. The cameras
+    render on their own thread now: the loop keeps (well over half) its 500 Hz while images arrive."""
+    import socket
+    import time
+
+    from teledex_rt.link.phone import ScriptedPhone
+
+    cfg = tmp_path / "rec.toml"
+    cfg.write_text('[cameras]\nnames = ["scene", "wrist"]\nrate = 5.0\nwidth = 320\nheight = 240\n')
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "cams.hdf5"
+    proc = subprocess.Popen(CLI + ["record", "--robot", "xarm7", "--out", str(out), "--record-config", str(cfg),
+                                   "--host", "127.0.0.1", "--port", str(port), "--no-qr", "--duration", "5",
+                                   "--actions", "0.5:start,4.5:stop"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, MUJOCO_GL="egl"))
+    try:
+        t_end = time.monotonic() + 30
+        while True:
+            try:
+                phone = ScriptedPhone(f"ws://127.0.0.1:{port}").connect()
+                break
+            except OSError:
+                assert time.monotonic() < t_end and proc.poll() is None, proc.communicate()
+                time.sleep(0.1)
+        R = np.eye(3)
+        phone.play([app_frame(R, [0, 0.02 * min(1.0, i / 60), 0], button=i > 20) for i in range(240)])
+        phone.close()
+        stdout, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stdout + err
+    with h5py.File(out, "r") as f:
+        g = f["data/demo_0"]
+        t = g["obs/t"][()]
+        span = t[-1] - t[0]
+        assert len(t) > 0.5 * 500 * span  # the 500 Hz loop kept its rate (it was ~5 Hz)
+        n_img = g["obs/scene_image"].shape[0]
+        assert n_img >= 2 and g["obs/wrist_image"].shape[0] == n_img
+        assert g["obs/scene_image"][()].std() > 1.0  # a real picture
+        assert abs(g.attrs["camera_rate_achieved"] - n_img / span) < 0.5  # [Hz], what the episode holds

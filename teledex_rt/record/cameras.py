@@ -88,3 +88,94 @@ class CameraRig:
 
     def close(self) -> None:
         self.renderer.close()
+
+
+class _View:
+    """A model and a private MjData: what a :class:`CameraRig` reads, on the camera thread."""
+
+    def __init__(self, model, data, joint_names):
+        self.model, self.data, self.joint_names = model, data, joint_names
+
+
+class CameraWorker:
+    """A :class:`CameraRig` on its own thread, for live recording: the control thread only snapshots the
+    state (:meth:`request`, ~2 us: qpos and the target marker copied); the worker renders it into its own
+    MjData (MuJoCo releases the GIL while it renders), the latest request winning when it is busy
+    (:attr:`skipped` counts the ones that were replaced), and :meth:`collect` hands the finished images
+    back with the time of the state they show. Rendering at 5 Hz with software EGL takes ~140 ms a frame
+    here: on the control thread that was the control loop's 5 Hz.
+
+    Raises:
+        RobotError / ConfigError: as :class:`CameraRig` (raised here, from the worker's start).
+    """
+
+    def __init__(self, robot, settings: CameraSettings, ee_body: str = ""):
+        import collections
+        import threading
+
+        self.robot, self.settings, self.names = robot, settings, settings.names
+        self._cond = threading.Condition()
+        self._pending = None
+        self._done = collections.deque()
+        self._stop = False
+        self.requested = self.rendered = self.skipped = 0
+        self._error: BaseException | None = None
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(ee_body,), name="cameras", daemon=True)
+        self._thread.start()
+        self._ready.wait()
+        if self._error is not None:
+            raise self._error
+
+    def request(self, t: float) -> None:
+        """Snapshot the robot's state at tick time ``t`` [s] for the next render (control thread)."""
+        d = self.robot.data
+        snap = (t, d.qpos.copy(), d.mocap_pos.copy(), d.mocap_quat.copy())
+        with self._cond:
+            if self._pending is not None:
+                self.skipped += 1
+            self._pending = snap
+            self.requested += 1
+            self._cond.notify()
+
+    def collect(self) -> list:
+        """The images rendered since the last call: [(t, {camera: (H, W, 3) uint8})]."""
+        with self._cond:
+            out = list(self._done)
+            self._done.clear()
+        return out
+
+    def _run(self, ee_body: str) -> None:
+        import mujoco
+
+        try:
+            m = self.robot.model
+            d = mujoco.MjData(m)
+            rig = CameraRig(_View(m, d, self.robot.joint_names), self.settings, ee_body)
+        except BaseException as exc:  # noqa: BLE001 - re-raised by __init__
+            self._error = exc
+            self._ready.set()
+            return
+        self._ready.set()
+        try:
+            while True:
+                with self._cond:
+                    self._cond.wait_for(lambda: self._pending is not None or self._stop)
+                    if self._stop:
+                        return
+                    (t, qpos, mpos, mquat), self._pending = self._pending, None
+                d.qpos[:] = qpos
+                d.mocap_pos[:] = mpos
+                d.mocap_quat[:] = mquat
+                images = rig.render_all()
+                with self._cond:
+                    self._done.append((t, images))
+                    self.rendered += 1
+        finally:
+            rig.close()
+
+    def close(self) -> None:
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+        self._thread.join(5.0)

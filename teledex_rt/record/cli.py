@@ -37,7 +37,7 @@ def _parse_script(text: str) -> list[tuple[float, str]]:
     return out
 
 
-def _build(args: argparse.Namespace):
+def _build(args: argparse.Namespace, live: bool = False):
     from ..config import ControllerConfig
     from ..filter import FilterConfig
     from ..pipeline import Pipeline
@@ -71,9 +71,10 @@ def _build(args: argparse.Namespace):
         pipe.reset(q_start)
     cameras = None
     if settings.cameras.names:
-        from .cameras import CameraRig
+        from .cameras import CameraRig, CameraWorker
 
-        cameras = CameraRig(robot, settings.cameras, pipe.config.model.ee_frame)
+        # live: rendered on their own thread, so the cameras never slow the control loop
+        cameras = (CameraWorker if live else CameraRig)(robot, settings.cameras, pipe.config.model.ee_frame)
     try:
         demo = DemoFile(args.out, env_args(pipe, args.filter, args.driver, q_start), layout_for(pipe, robot, settings),
                         compression=settings.compression, flush_period=settings.flush_period)
@@ -127,7 +128,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     if args.source != "link" and not (args.source.startswith("zenoh:") and len(args.source) > 6):
         raise ConfigError("--source", args.source, "link, or zenoh:PREFIX (the prefix a `serve --zenoh` publishes)")
-    pipe, settings, robot, cameras, demo = _build(args)
+    pipe, settings, robot, cameras, demo = _build(args, live=True)
     feed = RecordingFeed(capture=args.capture)
     link = zfeed = zsession = None
     try:

@@ -474,8 +474,9 @@ class DemoFile:
         log.info("episode demo_%d started", i)
         return self.episode
 
-    def keep(self) -> int:
-        """Finish the open episode: it becomes ``data/demo_N`` (complete) in the file. Returns N."""
+    def keep(self, attrs: dict | None = None) -> int:
+        """Finish the open episode: it becomes ``data/demo_N`` (complete) in the file, with ``attrs`` added
+        (e.g. the achieved camera rate). Returns N."""
         import h5py
 
         ep = self._take()
@@ -487,7 +488,7 @@ class DemoFile:
             with _open_read(ep.path) as src, h5py.File(tmp, "w") as dst:
                 g = src[ep.group_name]
                 _copy_group(g, dst.require_group("data"), g.name.split("/")[-1],
-                            {"num_samples": ep.num_samples, "complete": True})
+                            {"num_samples": ep.num_samples, "complete": True, **(attrs or {})})
                 _add_rewards_dones(dst["data"][g.name.split("/")[-1]], ep.num_samples)
             _fsync_file(tmp)
             os.replace(tmp, final)

@@ -297,6 +297,8 @@ class Recorder:
         self.summary = RecorderSummary()
         self.quit = threading.Event()
         self._next_image = -np.inf
+        self._episode_t0 = -np.inf
+        self._images = 0
         self._failed = False
         self._mj = hasattr(robot, "data") and hasattr(robot, "model")
 
@@ -323,11 +325,22 @@ class Recorder:
                              "robot": self.pipeline.config.name, "tick_start": self.demo.session.n_ticks - 1,
                              "t_start": t})
             self._next_image = -np.inf
+            self._episode_t0 = t
+            self._images = 0
             self.haptics.episode(t, "start")
             self.notify(f"episode demo_{self.demo.episode.index} started at t={t:.3f} s")
         elif action == "stop" and self.recording:
             n = self.demo.episode.num_samples
-            i = self.demo.keep()
+            extra = {}
+            if self.cameras is not None:
+                span = t - self._episode_t0
+                achieved = self._images / span if span > 0 else 0.0
+                extra["camera_rate_achieved"] = achieved
+                want = self.settings.cameras.rate
+                if span > 2.0 / want and achieved < 0.8 * want:
+                    self.notify(f"warning: cameras at {achieved:.1f} Hz of the {want:g} Hz asked: rendering cannot "
+                                "keep up (lower [cameras] rate, width or height); the control loop was not slowed")
+            i = self.demo.keep(extra)
             self.summary.kept.append((i, n))
             self.haptics.episode(t, "stop")
             self.notify(f"episode demo_{i} kept: {n} samples")
@@ -386,8 +399,18 @@ class Recorder:
         if self.cameras is not None and tick.t >= self._next_image:
             self._next_image = tick.t + 1.0 / self.settings.cameras.rate if np.isfinite(self._next_image) \
                 else tick.t + 1.0 / self.settings.cameras.rate
-            for name, img in self.cameras.render_all().items():
-                ep.add_image(name, tick.t, img)
+            if hasattr(self.cameras, "request"):  # live: rendered off the control thread, collected below
+                self.cameras.request(tick.t)
+            else:  # offline: in step, so the recording is the same on every run
+                for name, img in self.cameras.render_all().items():
+                    ep.add_image(name, tick.t, img)
+                self._images += 1
+        if hasattr(self.cameras, "collect"):
+            for t_img, images in self.cameras.collect():
+                if t_img >= self._episode_t0:  # not a frame of the state before this episode began
+                    for name, img in images.items():
+                        ep.add_image(name, t_img, img)
+                    self._images += 1
         if ep.due(tick.t):
             demo.session.flush()
             ep.flush(tick.t)
