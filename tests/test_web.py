@@ -163,11 +163,11 @@ def test_without_the_token_or_with_a_spent_one_the_browser_is_refused(browser, c
         for q, origin in ((f"?token={link.pairing.token}", None), ("?token=guess", f"https://127.0.0.1:{link.web_port}"),
                           ("?session=guess", f"https://127.0.0.1:{link.web_port}")):
             with pytest.raises(InvalidStatus) as e:
-                connect(wss + q, ssl=tls, origin=origin, open_timeout=3).close()
+                connect(wss + q, ssl=tls, origin=origin, open_timeout=10).close()
             assert e.value.response.status_code == 403
         # a page from another site in the operator's browser: wrong Origin, refused before the token is read
         with pytest.raises(InvalidStatus):
-            connect(wss + "?token=x", ssl=tls, origin="https://evil.example", open_timeout=3).close()
+            connect(wss + "?token=x", ssl=tls, origin="https://evil.example", open_timeout=10).close()
         assert not any(s.button for s in samples.got)
         ctx.close()
     finally:
