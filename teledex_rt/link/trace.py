@@ -22,7 +22,7 @@ import math
 import os
 import threading
 from dataclasses import dataclass
-from typing import IO, Iterator
+from typing import IO, Iterable, Iterator
 
 from ..errors import TraceError
 from .wire import MAX_NESTING, DropCounter, DropReason, FrameParser, Sample, WireLimits, decode_json
@@ -147,9 +147,6 @@ class TraceReader:
 
     def __iter__(self) -> Iterator[Sample | LinkEvent]:
         self.drops = DropCounter(log_interval=float("inf"))
-        parser = FrameParser(self.limits)
-        conn = 0
-        peer = ""
         try:
             with open(self.path, encoding="utf-8") as f:
                 lines = f.readlines()
@@ -160,6 +157,7 @@ class TraceReader:
             raise TraceError(f"cannot read trace {self.path}: {exc.strerror}") from None
         t_prev = -math.inf
         valid = 0
+        objs: list[dict] = []
         for i, line in enumerate(lines, 1):
             if not line.strip():
                 continue
@@ -176,33 +174,48 @@ class TraceReader:
                     log.warning("%s: ignoring a truncated last line %d", self.path, i)
                     break
                 raise TraceError(f"{self.path}:{i}: {exc}") from None
-            t = t_prev = checked_time(self.path, i, obj["t"], t_prev)
-            if "event" in obj:
-                kind = obj["event"]
-                if kind == "connect":
-                    conn += 1
-                    peer = str(obj.get("peer", ""))
-                if self.events and kind in ("connect", "disconnect"):
-                    yield LinkEvent(t, kind, str(obj.get("peer", peer)), conn, obj.get("code"))
-                continue
-            if "msg" in obj:
-                out = parser.parse_message(obj["msg"], t, conn, peer)
-            elif "raw" in obj:
-                if obj.get("truncated"):
-                    self.drops.count(DropReason.NOT_JSON)
-                    continue
-                out = parser.parse(str(obj["raw"]), t, conn, peer)
-            elif "binary" in obj:
-                self.drops.count(DropReason.BINARY)
-                continue
-            else:
+            obj["t"] = t_prev = checked_time(self.path, i, obj["t"], t_prev)
+            if not any(k in obj for k in ("event", "msg", "raw", "binary")):
                 raise TraceError(f"{self.path}:{i}: a trace line needs one of msg, raw, binary, event")
-            if out.sample is None:
-                self.drops.count(out.reason, out.detail)
+            objs.append(obj)
+        for item in line_items(objs, self.limits, self.drops):
+            if item is None or (isinstance(item, LinkEvent) and not self.events):
                 continue
-            if out.hand_dropped is not None:
-                self.drops.count(out.hand_dropped, out.detail)
-            yield out.sample
+            yield item
+
+
+def line_items(objs: Iterable[dict], limits: WireLimits | None = None,
+               drops: DropCounter | None = None) -> Iterator[Sample | LinkEvent | None]:
+    """The one reading of trace lines: for each line object (``{"t", "msg" | "raw" | "binary" | "event"}``,
+    in order), the item the live link produced from it: a :class:`Sample`, a :class:`LinkEvent`
+    (connect/disconnect), or None (a frame the link dropped, counted in ``drops``; another event).
+    The same parser and connection numbering as the link, so the samples are the very ones it made."""
+    parser = FrameParser(limits or WireLimits())
+    drops = drops if drops is not None else DropCounter(log_interval=float("inf"))
+    conn, peer = 0, ""
+    for obj in objs:
+        t = float(obj["t"])
+        if "event" in obj:
+            kind = obj["event"]
+            if kind == "connect":
+                conn += 1
+                peer = str(obj.get("peer", ""))
+            yield LinkEvent(t, kind, str(obj.get("peer", peer)), conn, obj.get("code")) \
+                if kind in ("connect", "disconnect") else None
+            continue
+        if "msg" in obj:
+            out = parser.parse_message(obj["msg"], t, conn, peer)
+        elif "raw" in obj and not obj.get("truncated"):
+            out = parser.parse(str(obj["raw"]), t, conn, peer)
+        else:
+            drops.count(DropReason.NOT_JSON if "raw" in obj else DropReason.BINARY)
+            yield None
+            continue
+        if out.sample is None:
+            drops.count(out.reason, out.detail)
+        elif out.hand_dropped is not None:
+            drops.count(out.hand_dropped, out.detail)
+        yield out.sample
 
 
 def read_trace(path: str | os.PathLike, limits: WireLimits | None = None, events: bool = False) -> TraceReader:

@@ -28,8 +28,8 @@ import numpy as np
 
 from .. import __version__ as _version
 from ..link.server import LinkConfig, LinkServer
-from ..link.trace import RAW_KEEP, LinkEvent, TraceWriter
-from ..link.wire import MAX_NESTING, DropCounter, DropReason, FrameParser, Sample, WireLimits, decode_json
+from ..link.trace import RAW_KEEP, LinkEvent, TraceWriter, line_items
+from ..link.wire import MAX_NESTING, Sample, WireLimits, decode_json
 from ..loop import LinkFeed
 from ..pipeline import Pipeline, Tick
 from .episodes import DemoFile, EpisodeLayout, RecordingError, TickRecord, sha256_file
@@ -73,29 +73,7 @@ def parse_lines(lines: Sequence[Line], limits: WireLimits | None = None) -> list
     The same parser and the same connection numbering as :func:`teledex_rt.read_trace`, so the items are
     the very samples the live link produced.
     """
-    parser = FrameParser(limits or WireLimits())
-    drops = DropCounter(log_interval=float("inf"))
-    conn, peer = 0, ""
-    out: list = []
-    for t, text in lines:
-        obj = decode_json(text, MAX_NESTING + 1)
-        t = float(obj["t"])
-        item = None
-        if "event" in obj:
-            kind = obj["event"]
-            if kind == "connect":
-                conn += 1
-                peer = str(obj.get("peer", ""))
-            if kind in ("connect", "disconnect"):
-                item = LinkEvent(t, kind, str(obj.get("peer", peer)), conn, obj.get("code"))
-        elif "msg" in obj:
-            item = parser.parse_message(obj["msg"], t, conn, peer).sample
-        elif "raw" in obj and not obj.get("truncated"):
-            item = parser.parse(str(obj["raw"]), t, conn, peer).sample
-        if item is None and "event" not in obj:
-            drops.count(DropReason.NOT_JSON if "raw" in obj else DropReason.BINARY)
-        out.append(item)
-    return out
+    return list(line_items([decode_json(text, MAX_NESTING + 1) for _, text in lines], limits))
 
 
 def read_trace_lines(path: str | os.PathLike) -> list[Line]:
