@@ -56,6 +56,16 @@ def _link_args(p: argparse.ArgumentParser, host_flag: str = "--host", port_flag:
     p.add_argument("--web-port", type=int, default=8889, help="the browser client's HTTPS port (default 8889)")
 
 
+def link_config(args: argparse.Namespace, host: str, stale_after: float, capture=None):
+    """The LinkConfig of the link options of :func:`_link_args` (one mapping for sim, run and record)."""
+    from .link.server import LinkConfig
+
+    return LinkConfig(host=host, port=args.port, stale_after=stale_after, second_phone=args.second_phone,
+                      allow=tuple(args.allow), next_free_port=args.next_free_port, capture=capture,
+                      reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover), web=args.web,
+                      web_port=args.web_port)
+
+
 def zenoh_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh peer to connect to, e.g. tcp/192.168.1.5:7447 (repeatable)")
@@ -99,15 +109,10 @@ class StateNotifier:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     from .link.net import pairing_address
-    from .link.server import LinkConfig, LinkServer
+    from .link.server import LinkServer
     from .session import pairing_text
 
-    cfg = LinkConfig(
-        host=args.host, port=args.port, stale_after=args.stale_after, second_phone=args.second_phone,
-        allow=tuple(args.allow), next_free_port=args.next_free_port, capture=args.capture,
-        web=args.web, web_port=args.web_port,
-        reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover),
-    )
+    cfg = link_config(args, args.host, args.stale_after, args.capture)
     link = LinkServer(cfg)
     session = pub = None
     if args.zenoh:
@@ -267,7 +272,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .link.net import pairing_address
-    from .link.server import LinkConfig, LinkServer
+    from .link.server import LinkServer
     from .loop import ControlLoop, LinkFeed
     from .session import pairing_text
     from .sim import sim_robot
@@ -277,11 +282,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         _headless_gl()
     pipe = _pipeline(args)
     robot = sim_robot(pipe.config, pipe.dt)
-    link = LinkServer(LinkConfig(host=args.host, port=args.port, stale_after=pipe.config.supervisor.stale_after,
-                                 second_phone=args.second_phone, allow=tuple(args.allow),
-                                 next_free_port=args.next_free_port, capture=args.capture,
-                                 reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover),
-                                 web=args.web, web_port=args.web_port))
+    link = LinkServer(link_config(args, args.host, pipe.config.supervisor.stale_after, args.capture))
     feed = link.add_listener(LinkFeed())
     port = link.start()
     print(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {pairing_address(args.host, port).text}")

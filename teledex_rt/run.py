@@ -113,14 +113,12 @@ def cmd_run(args: argparse.Namespace) -> int:
             where = f"trace {args.trace} (real time)"
         else:
             from .link.net import pairing_address
-            from .link.server import LinkConfig, LinkServer
+            from .link.server import LinkServer
             from .session import pairing_text
 
-            link = LinkServer(LinkConfig(host=args.bind, port=args.port, stale_after=pipe.config.supervisor.stale_after,
-                                         second_phone=args.second_phone, allow=tuple(args.allow),
-                                         next_free_port=args.next_free_port, capture=args.capture,
-                                         reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover),
-                                         web=args.web, web_port=args.web_port))
+            from .cli import link_config
+
+            link = LinkServer(link_config(args, args.bind, pipe.config.supervisor.stale_after, args.capture))
             feed = link.add_listener(LinkFeed())
             clock = link.now
             port = link.start()

@@ -25,6 +25,20 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def connect_phone(port: int, proc=None, timeout: float = 30.0) -> ScriptedPhone:
+    """A scripted phone connected to a server on ``port`` that is starting up (``proc``: its process, whose
+    error output is shown if it exits first)."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(proc.communicate()[1])
+        try:
+            return ScriptedPhone(f"ws://127.0.0.1:{port}").connect()
+        except OSError:
+            time.sleep(0.1)
+    raise AssertionError(f"no server came up on port {port}")
+
+
 def wait_until(pred, timeout: float = 3.0, period: float = 0.005) -> bool:
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:

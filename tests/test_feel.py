@@ -1,7 +1,6 @@
 """Feel as behaviour: a moving hand is followed without the stop-at-every-sample lag, tremor is cut,
 limits hold exactly while the target moves faster than them, and the measures themselves are right."""
 
-import math
 import os
 
 import numpy as np

@@ -21,7 +21,8 @@ pytest.importorskip("franky_sim")
 
 from teledex_rt.config import ControllerConfig  # noqa: E402
 from teledex_rt.ik import KinematicModel  # noqa: E402
-from teledex_rt.link.phone import ScriptedPhone, app_frame  # noqa: E402
+from conftest import connect_phone  # noqa: E402
+from teledex_rt.link.phone import app_frame  # noqa: E402
 from teledex_rt.robot import franka_sim  # noqa: E402
 
 CLI = [sys.executable, "-m", "teledex_rt.cli"]
@@ -63,16 +64,6 @@ def run_cli(host: str, *extra: str, port: int | None = None) -> subprocess.Popen
                             env=env)
 
 
-def connect_phone(port: int, proc: subprocess.Popen) -> ScriptedPhone:
-    t_end = time.monotonic() + 30
-    while time.monotonic() < t_end:
-        if proc.poll() is not None:
-            raise AssertionError(proc.communicate()[1])
-        try:
-            return ScriptedPhone(f"ws://127.0.0.1:{port}").connect()
-        except OSError:
-            time.sleep(0.1)
-    raise AssertionError("the run's link never came up")
 
 
 def read_ticks(path) -> list[dict]:

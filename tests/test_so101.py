@@ -8,7 +8,6 @@ import os
 import socket
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -20,7 +19,8 @@ pytest.importorskip("serial")
 from teledex_rt import ConfigError  # noqa: E402
 from teledex_rt.config import ControllerConfig  # noqa: E402
 from teledex_rt.ik import KinematicModel  # noqa: E402
-from teledex_rt.link.phone import ScriptedPhone, app_frame  # noqa: E402
+from conftest import connect_phone  # noqa: E402
+from teledex_rt.link.phone import app_frame  # noqa: E402
 from teledex_rt.robot.feetech import SO101_MOTORS, Calibration, SO101Robot  # noqa: E402
 from teledex_rt.robot.feetech_sim import EmulatedBus  # noqa: E402
 
@@ -81,16 +81,6 @@ def run_cli(bus: EmulatedBus, cal_file, *extra: str, port: int | None = None) ->
                             env=dict(os.environ, MUJOCO_GL="egl"))
 
 
-def connect_phone(port: int, proc) -> ScriptedPhone:
-    t_end = time.monotonic() + 30
-    while time.monotonic() < t_end:
-        if proc.poll() is not None:
-            raise AssertionError(proc.communicate()[1])
-        try:
-            return ScriptedPhone(f"ws://127.0.0.1:{port}").connect()
-        except OSError:
-            time.sleep(0.1)
-    raise AssertionError("the run's link never came up")
 
 
 def read_ticks(path) -> list[dict]:

@@ -16,7 +16,8 @@ import pytest
 
 pytest.importorskip("zenoh")
 
-from teledex_rt.link.phone import ScriptedPhone, app_frame  # noqa: E402
+from conftest import connect_phone  # noqa: E402
+from teledex_rt.link.phone import app_frame  # noqa: E402
 from teledex_rt.link.zbus import ZenohFeed, ZenohPublisher, open_session  # noqa: E402
 from teledex_rt.link.wire import Sample  # noqa: E402
 
@@ -35,15 +36,6 @@ def serve(prefix: str, port: int, zport: int) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def phone_at(port: int, timeout: float = 20.0) -> ScriptedPhone:
-    t_end = time.monotonic() + timeout
-    while True:
-        try:
-            return ScriptedPhone(f"ws://127.0.0.1:{port}").connect()
-        except OSError:
-            if time.monotonic() > t_end:
-                raise
-            time.sleep(0.1)
 
 
 def test_phone_server_and_controller_on_two_processes(tmp_path):
@@ -59,7 +51,7 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
                             env=dict(os.environ, MUJOCO_GL="egl"))
     R = np.eye(3)
     try:
-        phone = phone_at(port)
+        phone = connect_phone(port)
         time.sleep(1.5)  # the controller's clock estimate
         phone.play([app_frame(R, [0, 0, 0])] * 20)
         phone.play([app_frame(R, [0, 0.05 * min(1.0, i / 60), 0], button=True) for i in range(150)])
@@ -69,7 +61,7 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
         phone.close()
         time.sleep(1.0)
         server = serve(prefix, port, zport)  # it comes back
-        phone = phone_at(port)
+        phone = connect_phone(port)
         time.sleep(1.5)  # the controller dates the new server's clock before it follows it
         phone.play([app_frame(R, [0, 0, 0])] * 30)  # released: re-engaging needs a press
         phone.play([app_frame(R, [0, 0.03 * min(1.0, i / 60), 0], button=True) for i in range(150)])
@@ -206,7 +198,7 @@ def test_the_recorder_on_its_own_process_records_what_a_local_recording_would(tm
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, MUJOCO_GL="egl"))
     R = np.eye(3)
     try:
-        phone = phone_at(port)
+        phone = connect_phone(port)
         time.sleep(1.5)
         phone.play([app_frame(R, [0, 0, 0])] * 20)
         phone.play([app_frame(R, [0, 0.04 * min(1.0, i / 60), 0], button=True, button_secondary=(i < 10))

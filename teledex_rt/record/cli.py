@@ -120,7 +120,6 @@ def cmd_record(args: argparse.Namespace) -> int:
         return 0 if not summary.error else 1
 
     from ..link.net import pairing_address
-    from ..link.server import LinkConfig
     from ..loop import ControlLoop
     from ..session import pairing_text
     from .operator import KeyboardInput
@@ -142,13 +141,9 @@ def cmd_record(args: argparse.Namespace) -> int:
             zfeed = ZenohFeed(zsession, args.source[len("zenoh:"):], sink=feed)
             vibrate, clock = zfeed.vibrate, time.monotonic
         else:
-            link = RecordingLinkServer(LinkConfig(host=args.host, port=args.port,
-                                                  stale_after=pipe.config.supervisor.stale_after,
-                                                  second_phone=args.second_phone, allow=tuple(args.allow),
-                                                  next_free_port=args.next_free_port,
-                                                  reconnect_grace=args.reconnect_grace,
-                                                  takeover=tuple(args.takeover), web=args.web,
-                                                  web_port=args.web_port), feed)
+            from ..cli import link_config
+
+            link = RecordingLinkServer(link_config(args, args.host, pipe.config.supervisor.stale_after), feed)
             vibrate, clock = link.vibrate, link.now
     except BaseException:
         demo.close()
