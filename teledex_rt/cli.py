@@ -204,6 +204,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise ConfigError("--speed", args.speed, "a playback speed in [0.05, 20]")
     if args.link and args.robot != "xarm7":
         raise ConfigError("--robot", args.robot, "xarm7 with --link (the Session demo drives a mocap body, no robot)")
+    if args.link and args.video:
+        raise ConfigError("--video", args.video, "without --link (the video is the arm demo's MuJoCo scene)")
     if args.link and args.hand:
         raise ConfigError("--hand", True, "without --link (the hand demo is the arm pipeline's)")
     if args.link:
@@ -216,7 +218,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         if args.hand and args.robot != "xarm7":
             raise ConfigError("--hand", True, "with --robot xarm7 (the shipped hand is the Allegro on the xArm7)")
         robot = "xarm7_allegro" if args.hand else args.robot
-        summary = run_arm_demo(out_dir=args.out, robot=robot, render=not args.no_render)
+        summary = run_arm_demo(out_dir=args.out, robot=robot, render=not args.no_render, video=args.video)
     print(summary.text())
     return 0 if summary.ok else 1
 
@@ -250,13 +252,28 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if not any(not hasattr(it, "kind") for it in items):
         raise ConfigError("trace", args.trace, "a trace with phone samples (this one has none: "
                                                "is it a `serve --capture` file?)")
+    video = None
+    if args.video:
+        if robot is None:
+            raise ConfigError("--video", args.video, "without --no-sim (the video is the MuJoCo scene's)")
+        from .video import SceneVideo
+
+        video = SceneVideo(args.video, robot)
     times = []
     n = 0
-    with open(args.out, "w", encoding="utf-8") as f:
-        for tick in replay(items, pipe, robot=robot, tail=args.tail):
-            f.write(json.dumps(tick.to_json(), separators=(",", ":")) + "\n")
-            times.append(tick.timings.total)
-            n += 1
+    try:
+        with open(args.out, "x", encoding="utf-8") as f:
+            for tick in replay(items, pipe, robot=robot, tail=args.tail):
+                f.write(json.dumps(tick.to_json(), separators=(",", ":")) + "\n")
+                times.append(tick.timings.total)
+                n += 1
+                if video is not None:
+                    if tick.target_pos is not None:
+                        robot.set_target(tick.target_pos, tick.ee_quat)
+                    video.tick(tick.t)
+    finally:
+        if video is not None:
+            video.close()
     c = pipe.counters
     tt = np.array(times or [0.0]) * 1e6
     print(f"{n} ticks at {pipe.rate:.0f} Hz written to {args.out}; engaged {c.engagements}x, holds {c.holds_text()},"
@@ -280,18 +297,32 @@ def cmd_sim(args: argparse.Namespace) -> int:
     headless = args.headless or not os.environ.get("DISPLAY")
     if headless:
         _headless_gl()
+    if args.source != "link" and not (args.source.startswith("zenoh:") and len(args.source) > 6):
+        raise ConfigError("--source", args.source, "link, or zenoh:PREFIX (the prefix a `serve --zenoh` publishes)")
     pipe = _pipeline(args)
     robot = sim_robot(pipe.config, pipe.dt)
-    link = LinkServer(link_config(args, args.host, pipe.config.supervisor.stale_after, args.capture))
-    feed = link.add_listener(LinkFeed())
-    port = link.start()
-    print(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {pairing_address(args.host, port).text}")
-    if args.web:
-        print(web_text(link, args.host), flush=True)
-    notify = StateNotifier(link)
+    link = session = None
+    if args.source.startswith("zenoh:"):  # the phone's server on another machine
+        from .link.zbus import ZenohFeed
+
+        session = zenoh_session(args)
+        feed = ZenohFeed(session, args.source[len("zenoh:"):], clock=time.monotonic)
+        clock, status = time.monotonic, (lambda: f"zenoh {args.source[6:]}: drops {feed.drops.snapshot() or 'none'}")
+        notify = lambda tick: None  # noqa: E731
+        print(f"following Zenoh {args.source[6:]}/phone", flush=True)
+    else:
+        link = LinkServer(link_config(args, args.host, pipe.config.supervisor.stale_after, args.capture))
+        feed = link.add_listener(LinkFeed())
+        port = link.start()
+        print(pairing_text(pairing_address(args.host, port)) if not args.no_qr
+              else f"connect to {pairing_address(args.host, port).text}")
+        if args.web:
+            print(web_text(link, args.host), flush=True)
+        notify = StateNotifier(link)
+        clock, status = link.now, (lambda: link.status().line())
     print(f"robot {pipe.config.name} at {pipe.rate:.0f} Hz; hold the app's button to move it "
           f"(enable: {pipe.config.supervisor.enable})", flush=True)
-    loop = ControlLoop(pipe, feed, robot, clock=link.now)
+    loop = ControlLoop(pipe, feed, robot, clock=clock)
     signal.signal(signal.SIGINT, lambda *_: loop.stop_event.set())
     signal.signal(signal.SIGTERM, lambda *_: loop.stop_event.set())
     viewer = None
@@ -310,14 +341,18 @@ def cmd_sim(args: argparse.Namespace) -> int:
             last[0] = tick.t
         if tick.t - last[0] > 1.0 and viewer is None:
             last[0] = tick.t
-            line = f"{tick.status.value:<8} {tick.reason:<18} | {link.status().line()}"
+            line = f"{tick.status.value:<8} {tick.reason:<18} | {status()}"
             sys.stdout.write(f"\r\x1b[2K{line}" if sys.stdout.isatty() else line + "\n")  # a log file: one per line
             sys.stdout.flush()
 
     try:
         stats = loop.run(duration=args.duration or None, on_tick=on_tick)
     finally:
-        link.stop()
+        if link is not None:
+            link.stop()
+        else:
+            feed.close()
+            session.close()
         robot.disconnect()
         if viewer is not None:
             viewer.close()
@@ -369,6 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--speed", type=float, default=1.0, help="--link: playback speed of the bundled 12 s stream")
     d.add_argument("--out", default="demo-out", help="folder for the plot and the rendered frame")
     d.add_argument("--no-render", action="store_true", help="skip the MuJoCo camera frame")
+    d.add_argument("--video", metavar="FILE.mp4", help="also write a video of the MuJoCo scene (30 fps)")
     d.set_defaults(func=cmd_demo)
 
     def pipeline_args(p: argparse.ArgumentParser) -> None:
@@ -379,9 +415,10 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("replay", help="run a trace through the pipeline on trace time; one JSON line per tick")
     r.add_argument("trace")
     pipeline_args(r)
-    r.add_argument("--out", required=True, help="TICKS.jsonl to write (bit-identical on every run)")
+    r.add_argument("--out", required=True, help="TICKS.jsonl to write, a new file (bit-identical on every run)")
     r.add_argument("--tail", type=float, default=1.0, help="seconds ticked after the trace ends")
     r.add_argument("--no-sim", action="store_true", help="do not step a MuJoCo robot alongside")
+    r.add_argument("--video", metavar="FILE.mp4", help="also write a video of the MuJoCo scene (30 fps of trace time)")
     r.set_defaults(func=cmd_replay)
 
     m = sub.add_parser("sim", help="live: phone -> pipeline -> MuJoCo (viewer with a display, else headless)")
@@ -391,6 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--headless", action="store_true")
     m.add_argument("--no-qr", action="store_true")
     m.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
+    m.add_argument("--source", default="link", metavar="link|zenoh:PREFIX",
+                   help="the phone's stream: this machine's link (default) or a `serve --zenoh PREFIX` elsewhere")
+    zenoh_args(m)
     m.set_defaults(func=cmd_sim)
 
     b = sub.add_parser("bench", help="every latency/jitter benchmark: results.json, report.md, plots")
@@ -424,10 +464,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def out_file(field: str, path: str) -> str:
-    """An output file's path, checked where it enters: its folder exists, and it is not a folder."""
+def out_file(field: str, path: str, new: bool = True) -> str:
+    """An output file's path, checked where it enters: its folder exists, it is not a folder, and (``new``)
+    it does not exist yet: no command overwrites a file that may hold someone's data."""
     if os.path.isdir(path):
         raise ConfigError(field, path, "a file path (this is a folder)")
+    if new and os.path.exists(path):
+        raise ConfigError(field, path, "a file that does not exist yet (outputs are never overwritten)")
     parent = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(parent):
         raise ConfigError(field, path, f"a path in an existing folder ({parent} does not exist)")

@@ -280,8 +280,9 @@ def _added_lag_ms(rows: list, items: list) -> float:
 
 
 def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool = True,
-                 trace: str | None = None, filter_name: str = "default") -> ArmDemoSummary:
-    """The embedded default: bundled stream through the whole pipeline into headless MuJoCo."""
+                 trace: str | None = None, filter_name: str = "default", video: str | None = None) -> ArmDemoSummary:
+    """The embedded default: bundled stream through the whole pipeline into headless MuJoCo
+    (``video``: also an MP4 of the scene, see :mod:`teledex_rt.video`)."""
     import hashlib
     import json
 
@@ -315,15 +316,24 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
         pipe.hand.step = timed_step
     frame = None
     t_render = 5.0 + items[0].t
+    movie = None
+    if video:
+        from .video import SceneVideo
+
+        movie = SceneVideo(video, sim)
     for tick in replay(items, pipe, robot=sim):
         digest.update(json.dumps(tick.to_json(), separators=(",", ":")).encode())
         if tick.target_pos is not None:
             sim.set_target(tick.target_pos, tick.ee_quat)
+        if movie is not None:
+            movie.tick(tick.t)
         meas = sim.read_state().q[: len(tick.q)]
         rows.append((tick.t, tick.ee_pos, tick.target_pos, tick.status, tick.q, meas, tick.timings.total,
                      tick.hand_q))
         if render and frame is None and tick.t >= t_render and tick.status == Status.TRACKING:
             frame = sim.render(width=640, height=480)
+    if movie is not None:
+        movie.close()
     s = ArmDemoSummary(robot=robot, ticks=len(rows), rate=pipe.rate)
     dt = pipe.dt
     for st in Status:

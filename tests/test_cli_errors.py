@@ -46,6 +46,9 @@ CASES = [
     (["demo", "--link", "--robot", "panda"], "--robot"),
     (["demo", "--out", "out.jsonl"], "this is a file"),
     (["run", "--driver", "sim", "--robot", "xarm7", "--trace", TRACE, "--out", "out.jsonl"], "never overwritten"),
+    (["replay", TRACE, "--out", "out.jsonl", "--no-sim"], "never overwritten"),
+    (["replay", TRACE, "--out", "v.jsonl", "--video", "out.jsonl"], "never overwritten"),
+    (["replay", TRACE, "--out", "v2.jsonl", "--no-sim", "--video", "v.mp4"], "--no-sim"),
     (["run", "--driver", "sim", "--robot", "xarm7", "--source", "zenoh:"], "--source"),
 ]
 

@@ -79,7 +79,7 @@ def test_phone_drives_the_fr3_and_the_measured_joints_stay_inside_its_limits(sim
     host, _ = sim
     port = free_port()
     out = tmp_path / "ticks.jsonl"
-    proc = run_cli(host, "--out", str(out), "--duration", "9", port=port)
+    proc = run_cli(host, "--out", str(out), "--duration", "12", port=port)  # >= 3 s quiet at the end
     try:
         phone = connect_phone(port, proc)
         R = np.eye(3)

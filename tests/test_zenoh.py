@@ -217,3 +217,29 @@ def test_the_recorder_on_its_own_process_records_what_a_local_recording_would(tm
     r = subprocess.run(CLI + ["replay-episode", str(out), "--episode", "0"], capture_output=True, text=True,
                        timeout=120, env=dict(os.environ, MUJOCO_GL="egl"))
     assert r.returncode == 0 and "exact match" in r.stdout, r.stdout + r.stderr
+
+
+def test_sim_follows_a_phone_served_on_another_process():
+    prefix, port, zport = "teledex/sim1", free_port(), free_port()
+    server = serve(prefix, port, zport)
+    env = dict(os.environ, MUJOCO_GL="egl")
+    env.pop("DISPLAY", None)
+    sim = subprocess.Popen(CLI + ["sim", "--robot", "xarm7", "--headless", "--source", f"zenoh:{prefix}", "--zenoh-connect",
+                                  f"tcp/127.0.0.1:{zport}", "--no-multicast", "--duration", "6", "--no-qr",
+                                  "--port", str(free_port())],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        phone = connect_phone(port)
+        time.sleep(1.5)
+        R = np.eye(3)
+        phone.play([app_frame(R, [0, 0, 0])] * 20)
+        phone.play([app_frame(R, [0, 0.05 * min(1.0, i / 60), 0], button=True) for i in range(150)])
+        phone.close()
+        out, _ = sim.communicate(timeout=30)
+    finally:
+        sim.kill()
+        server.kill()
+    assert sim.returncode == 0, out
+    line = [x for x in out.splitlines() if "final EE position" in x][-1]
+    final = np.array([float(v) for v in line.split("final EE position [")[1].split("]")[0].split(",")])
+    np.testing.assert_allclose(final, [0.332, 0.0, 0.520], atol=0.006)  # home (0.332, 0, 0.470) + 5 cm up

@@ -208,7 +208,7 @@ def cmd_replay_episode(args: argparse.Namespace) -> int:
     _headless_gl()
     from .replay import replay_episode
 
-    rep = replay_episode(args.file, args.episode)
+    rep = replay_episode(args.file, args.episode, video=args.video)
     _say(rep.text())
     return 0 if rep.exact else 1
 
@@ -257,6 +257,7 @@ def add_record_parsers(sub) -> None:
     p = sub.add_parser("replay-episode", help="re-run an episode's phone stream through the pipeline and compare")
     p.add_argument("file")
     p.add_argument("--episode", type=int, required=True, help="N of data/demo_N")
+    p.add_argument("--video", metavar="FILE.mp4", help="also write a video of the replayed episode's MuJoCo scene")
     p.set_defaults(func=cmd_replay_episode)
 
     e = sub.add_parser("export", help="export a demonstration file (to a LeRobot dataset)")

@@ -74,8 +74,9 @@ def _maxdiff(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.nan_to_num(d, nan=np.inf).max()) if d.size else 0.0
 
 
-def replay_episode(path: str | os.PathLike, episode: int) -> ReplayReport:
-    """Replay ``data/demo_<episode>`` of ``path`` (or ``incomplete/demo_<episode>``) and compare.
+def replay_episode(path: str | os.PathLike, episode: int, video: str | None = None) -> ReplayReport:
+    """Replay ``data/demo_<episode>`` of ``path`` (or ``incomplete/demo_<episode>``) and compare
+    (``video``: also an MP4 of the replayed episode's MuJoCo scene).
 
     Raises:
         RecordingError: no such episode, or its session log is missing.
@@ -128,6 +129,15 @@ def replay_episode(path: str | os.PathLike, episode: int) -> ReplayReport:
     out_status = []
     codes = {"idle": 0, "tracking": 1, "hold": 2}
     j = 0
+    movie = None
+    if video:
+        from ..video import SceneVideo
+
+        try:
+            movie = SceneVideo(video, robot)
+        except BaseException:
+            robot.disconnect()
+            raise
     try:
         for k in range(k0 + n):
             j0 = j
@@ -138,6 +148,10 @@ def replay_episode(path: str | os.PathLike, episode: int) -> ReplayReport:
             robot.send_command(*tick.robot_command())
             if k < k0:
                 continue
+            if movie is not None:
+                if tick.target_pos is not None:
+                    robot.set_target(tick.target_pos, tick.ee_quat)
+                movie.tick(tick.t)
             st = robot.read_state()
             d = robot.data
             q_cmd, _ = tick.robot_command()
@@ -150,6 +164,8 @@ def replay_episode(path: str | os.PathLike, episode: int) -> ReplayReport:
                 out[key].append(np.array(row[key], dtype=float))
             out_status.append(codes[tick.status.value])
     finally:
+        if movie is not None:
+            movie.close()
         robot.disconnect()
     max_abs = {k: _maxdiff(np.array(v), rec[k]) for k, v in out.items()}
     mism = int((np.array(out_status) != status).sum())
