@@ -45,7 +45,7 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
     out = tmp_path / "ticks.jsonl"
     server = serve(prefix, port, zport)
     ctrl = subprocess.Popen(CLI + ["run", "--robot", "xarm7", "--driver", "sim", "--source", f"zenoh:{prefix}",
-                                   "--zenoh-connect", f"tcp/127.0.0.1:{zport}", "--no-multicast", "--duration", "14",
+                                   "--zenoh-connect", f"tcp/127.0.0.1:{zport}", "--no-multicast",
                                    "--out", str(out), "--quiet", "--no-qr", "--link-port", str(free_port())],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, MUJOCO_GL="egl"))
@@ -66,6 +66,8 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
         phone.play([app_frame(R, [0, 0, 0])] * 30)  # released: re-engaging needs a press
         phone.play([app_frame(R, [0, 0.03 * min(1.0, i / 60), 0], button=True) for i in range(150)])
         phone.close()
+        time.sleep(0.5)
+        ctrl.send_signal(signal.SIGINT)  # the run ends when the script is done, however slow the machine
         _, err = ctrl.communicate(timeout=30)
     finally:
         ctrl.kill()

@@ -45,6 +45,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import glob
 import hashlib
 import json
 import logging
@@ -431,6 +432,11 @@ class DemoFile:
                                       env_args)
             self._write_index()
         except BaseException:
+            try:  # a start that failed before anything of ours is in it leaves no folder behind
+                if os.path.isdir(self.parts) and not os.listdir(self.parts):
+                    os.rmdir(self.parts)
+            except OSError:
+                pass
             self._unlock()
             raise
 
@@ -567,6 +573,29 @@ def _demo_key(name: str) -> int:
         return -1
 
 
+def _remove_parts(parts: str) -> None:
+    """Remove a consolidated (or empty) parts folder: renamed away first (atomic), so a kill during the
+    removal never leaves a half-emptied folder that a later recovery would take for the recording."""
+    trash = f"{parts}.removing-{os.getpid()}"
+    os.rename(parts, trash)
+    _fsync_dir(os.path.dirname(parts))
+    shutil.rmtree(trash, ignore_errors=True)
+
+
+def _is_index(path: str) -> bool:
+    """True when ``path`` is a recorder's index (its episodes are external links into the parts folder)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            data = f.get("data")
+            if data is None or not len(data):
+                return "data" in f and not any(k for k in f if k not in ("data", "mask"))
+            return all(isinstance(data.get(k, getlink=True), h5py.ExternalLink) for k in data)
+    except OSError:
+        return False
+
+
 def recover(path: str | os.PathLike, _locked: bool = False) -> bool:
     """Consolidate ``path`` and its ``.parts`` folder into one self-contained file (after a crash or a
     clean stop). Finished episodes become ``data/demo_N``; an episode that was open becomes
@@ -582,6 +611,8 @@ def recover(path: str | os.PathLike, _locked: bool = False) -> bool:
 
     path = os.path.abspath(os.fspath(path))
     parts = path + ".parts"
+    for old in glob.glob(glob.escape(parts) + ".removing-*"):  # a removal a kill interrupted: finish it
+        shutil.rmtree(old, ignore_errors=True)
     if not os.path.isdir(parts):
         return False
     if not _locked:  # take the lock to make sure no recorder is writing
@@ -594,12 +625,18 @@ def recover(path: str | os.PathLike, _locked: bool = False) -> bool:
             DemoFile._unlock(probe)
     names = sorted(os.listdir(parts))
     if _CONSOLIDATED in names:  # the consolidated file is in place already: only the folder is left
-        shutil.rmtree(parts)
+        _remove_parts(parts)
         return True
+    ours = [n for n in names if n == "base.h5" or _DEMO_RE.match(n) or _PARTIAL_RE.match(n) or _SESSION_RE.match(n)]
+    if not ours:  # nothing of a recording in it (a start that failed): the file, if any, is left as it is
+        _remove_parts(parts)
+        return False
     finished = sorted(int(m.group(1)) for n in names if (m := _DEMO_RE.match(n)))
     partial = sorted(int(m.group(1)) for n in names if (m := _PARTIAL_RE.match(n)))
     sessions = [n for n in names if _SESSION_RE.match(n)]
     base = os.path.join(parts, "base.h5")
+    if not os.path.exists(base) and os.path.exists(path) and not _is_index(path):
+        base = path  # the file was never moved aside (killed before): it is the base, kept whole
     tmp = path + ".tmp"
     env_args = None
     with _io(path, "consolidating the recording"):
@@ -651,6 +688,6 @@ def recover(path: str | os.PathLike, _locked: bool = False) -> bool:
         os.replace(tmp, path)
         _fsync_dir(os.path.dirname(path))
         open(os.path.join(parts, _CONSOLIDATED), "w").close()
-        shutil.rmtree(parts)
+        _remove_parts(parts)
     log.info("%s: consolidated %d episodes", path, len(finished))
     return True
