@@ -182,7 +182,12 @@ def cmd_run(args: argparse.Namespace) -> int:
             session.close()
         robot.disconnect()
         if out is not None:
+            empty = out.tell() == 0
             out.close()
+            if empty:  # our own new file, and the run ended before a tick: leave no empty file behind
+                import os
+
+                os.unlink(args.out)
     st = stats.summary()
     c = pipe.counters
     print(f"{st['ticks']} ticks, {st['misses']} missed periods ({st['lost_cycles']} robot cycles without a command), "

@@ -173,7 +173,7 @@ def test_a_robot_outside_the_controller_limits_is_refused_and_not_moved(tmp_path
         proc_sim.wait()
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert "outside the controller's joint limits" in r.stderr and "joint4" in r.stderr
-    assert (tmp_path / "t.jsonl").read_text() == ""  # nothing was commanded
+    assert not (tmp_path / "t.jsonl").exists()  # nothing was commanded (and no empty file is left)
 
 
 def test_dry_run_computes_and_shows_commands_but_sends_none(sim, fr3, tmp_path):
