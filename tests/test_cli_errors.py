@@ -35,6 +35,7 @@ CASES = [
     (["replay", "empty.jsonl", "--out", "o.jsonl", "--no-sim"], "has none"),
     (["replay", "reversed.jsonl", "--out", "o.jsonl", "--no-sim"], "reversed.jsonl:2"),
     (["replay-episode", "missing.hdf5", "--episode", "0"], "no such file"),
+    (["record", "--from-trace", TRACE, "--out", "nodir/x.hdf5"], "the folder"),
     (["replay-episode", "text.hdf5", "--episode", "0"], "not an HDF5 recording"),
     (["replay", TRACE, "--out", ".", "--no-sim"], "--out"),
     (["replay", TRACE, "--out", "nodir/x.jsonl", "--no-sim"], "does not exist"),

@@ -99,6 +99,16 @@ def _io(path: str, what: str):
         raise
     except OSError as exc:
         text = str(exc)
+        for name in (exc.filename, exc.filename2, path):  # judge the message, not the path (x.hdf5.lock)
+            if name:
+                text = text.replace(str(name), "")
+        folder = os.path.dirname(os.path.abspath(path))
+        if exc.errno == errno.ENOENT and not os.path.isdir(folder):
+            raise RecordingError(f"{path}: the folder {folder} does not exist (create it, or choose another "
+                                 "--out)") from None
+        if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+            raise RecordingError(f"{path}: not allowed to write there while {what} ({exc.strerror}); choose a "
+                                 "folder you can write to (--out)") from None
         if exc.errno == errno.ENOSPC or "No space left" in text or "ENOSPC" in text:
             raise DiskFullError(
                 f"{path}: no space left on the device while {what}. Every finished episode is intact; the open "
