@@ -84,6 +84,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                                              f"{pipe.config.name}: set rate = {robot.rate:g})")
     if args.source != "link" and not (args.source.startswith("zenoh:") and len(args.source) > 6):
         raise ConfigError("--source", args.source, "link, or zenoh:PREFIX (the prefix a `serve --zenoh` publishes)")
+    if args.trace and args.source != "link":
+        raise ConfigError("--trace", args.trace, "without --source (a trace is the stream; so is the Zenoh source)")
     try:
         out = open(args.out, "x", encoding="utf-8") if args.out else None  # never overwrite someone's data
     except FileExistsError:
@@ -112,11 +114,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             feed = TraceFeed(read_trace(args.trace, events=True), clock)
             where = f"trace {args.trace} (real time)"
         else:
+            from .cli import link_config
             from .link.net import pairing_address
             from .link.server import LinkServer
             from .session import pairing_text
-
-            from .cli import link_config
 
             link = LinkServer(link_config(args, args.bind, pipe.config.supervisor.stale_after, args.capture))
             feed = link.add_listener(LinkFeed())
@@ -131,7 +132,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             where = f"the phone (port {port})"
         mode = "DRY RUN: nothing is sent" if args.dry_run else f"enable: {pipe.config.supervisor.enable}"
         print(f"{pipe.config.name} via {args.driver} at {pipe.rate:.0f} Hz from {where}; start "
-              f"q = {np.round(q0, 3).tolist()} rad; {mode}; Ctrl-C {'brakes and stops' if robot.clocked else 'stops'}",
+              f"q = {np.round(q0, 3).tolist()} rad; {mode}; Ctrl-C {'brakes and stops' if robot.real else 'stops'}",
               flush=True)
         loop = ControlLoop(pipe, feed, robot, clock=clock)
         loop.measure = out is not None

@@ -51,6 +51,7 @@ CASES = [
     (["replay", TRACE, "--out", "v.jsonl", "--video", "out.jsonl"], "never overwritten"),
     (["replay", TRACE, "--out", "v2.jsonl", "--no-sim", "--video", "v.mp4"], "--no-sim"),
     (["run", "--driver", "sim", "--robot", "xarm7", "--source", "zenoh:"], "--source"),
+    (["run", "--driver", "sim", "--robot", "xarm7", "--source", "zenoh:a", "--trace", TRACE], "--trace"),
 ]
 
 

@@ -386,8 +386,11 @@ class SO101Robot(Robot):
                                  f"({MODEL_STS3215})")
 
     def _hold_here_and_enable(self) -> None:
-        """Goal = present position, then torque on: nothing moves when the servos wake up."""
+        """Goal = present position, then torque on: nothing moves when the servos wake up. If the goal
+        could not be written the torque stays off (an old goal in a servo would be a jump)."""
         self._sync_write([int(t) for t in self._ticks])
+        if self._fault:  # stays a (recoverable) fault: the next recovery tries again
+            raise RobotError(f"SO-101 at {self.port}: {self._fault}: torque left off")
         for i in range(len(self._ids)):
             self._write1(i, TORQUE_ENABLE, 1)
         self._torque = True
