@@ -184,38 +184,53 @@ class TraceReader:
             yield item
 
 
-def line_items(objs: Iterable[dict], limits: WireLimits | None = None,
-               drops: DropCounter | None = None) -> Iterator[Sample | LinkEvent | None]:
-    """The one reading of trace lines: for each line object (``{"t", "msg" | "raw" | "binary" | "event"}``,
-    in order), the item the live link produced from it: a :class:`Sample`, a :class:`LinkEvent`
-    (connect/disconnect), or None (a frame the link dropped, counted in ``drops``; another event).
-    The same parser and connection numbering as the link, so the samples are the very ones it made."""
-    parser = FrameParser(limits or WireLimits())
-    drops = drops if drops is not None else DropCounter(log_interval=float("inf"))
-    conn, peer = 0, ""
-    for obj in objs:
+class LineReader:
+    """The one reading of trace lines, one line at a time: for each line object
+    (``{"t", "msg" | "raw" | "binary" | "event"}``, in order), the item the live link produced from it: a
+    :class:`Sample`, a :class:`LinkEvent` (connect/disconnect), or None (a frame the link dropped, counted
+    in ``drops``; another event). The same parser and connection numbering as the link, so the samples are
+    the very ones it made. Used by :func:`read_trace`, the recorder's session log and the Zenoh consumer.
+
+    Attributes:
+        conn, peer: The connection number and phone of the last connect line.
+    """
+
+    def __init__(self, limits: WireLimits | None = None, drops: DropCounter | None = None):
+        self.parser = FrameParser(limits or WireLimits())
+        self.drops = drops if drops is not None else DropCounter(log_interval=float("inf"))
+        self.conn, self.peer = 0, ""
+
+    def item(self, obj: dict) -> Sample | LinkEvent | None:
         t = float(obj["t"])
         if "event" in obj:
             kind = obj["event"]
             if kind == "connect":
-                conn += 1
-                peer = str(obj.get("peer", ""))
-            yield LinkEvent(t, kind, str(obj.get("peer", peer)), conn, obj.get("code")) \
-                if kind in ("connect", "disconnect") else None
-            continue
+                self.conn += 1
+                self.peer = str(obj.get("peer", ""))
+            if kind not in ("connect", "disconnect"):
+                return None
+            code = obj.get("code")
+            return LinkEvent(t, kind, str(obj.get("peer", self.peer)), self.conn,
+                             code if isinstance(code, int) and not isinstance(code, bool) else None)
         if "msg" in obj:
-            out = parser.parse_message(obj["msg"], t, conn, peer)
+            out = self.parser.parse_message(obj["msg"], t, self.conn, self.peer)
         elif "raw" in obj and not obj.get("truncated"):
-            out = parser.parse(str(obj["raw"]), t, conn, peer)
+            out = self.parser.parse(str(obj["raw"]), t, self.conn, self.peer)
         else:
-            drops.count(DropReason.NOT_JSON if "raw" in obj else DropReason.BINARY)
-            yield None
-            continue
+            self.drops.count(DropReason.NOT_JSON if "raw" in obj else DropReason.BINARY)
+            return None
         if out.sample is None:
-            drops.count(out.reason, out.detail)
+            self.drops.count(out.reason, out.detail)
         elif out.hand_dropped is not None:
-            drops.count(out.hand_dropped, out.detail)
-        yield out.sample
+            self.drops.count(out.hand_dropped, out.detail)
+        return out.sample
+
+
+def line_items(objs: Iterable[dict], limits: WireLimits | None = None,
+               drops: DropCounter | None = None) -> Iterator[Sample | LinkEvent | None]:
+    """:meth:`LineReader.item` of each line object, in order (lazily)."""
+    reader = LineReader(limits, drops)
+    return (reader.item(obj) for obj in objs)
 
 
 def read_trace(path: str | os.PathLike, limits: WireLimits | None = None, events: bool = False) -> TraceReader:

@@ -42,8 +42,8 @@ import threading
 import time
 from typing import Callable
 
-from .trace import LinkEvent
-from .wire import MAX_NESTING, DropCounter, FrameParser, WireLimits, decode_json
+from .trace import LineReader, LinkEvent
+from .wire import MAX_NESTING, DropCounter, WireLimits, decode_json
 
 log = logging.getLogger(__name__)
 
@@ -157,14 +157,12 @@ class ZenohFeed:
         self.feed = sink if sink is not None else LinkFeed(maxlen=1024)
         self._tap = hasattr(self.feed, "frame") and hasattr(self.feed, "event")
         self._sink_lock = threading.Lock()
-        self.parser = FrameParser(limits or WireLimits())
         self.drops = DropCounter()
+        self.reader = LineReader(limits, self.drops)  #: the trace lines' reading (the link's parser and numbering)
         self._lock = threading.Lock()
         self._src: str | None = None
         self._seq = 0
         self._last_heard = -1e9
-        self._conn = 0
-        self._peer = ""
         self._remote_open = False
         self.offset: float | None = None  #: the followed server's clock - ours [s]
         self.rtt: float | None = None  #: round trip of the estimate in use [s]
@@ -239,8 +237,9 @@ class ZenohFeed:
                     self.drops.count("zenoh: no clock estimate yet", f"src {src}")
                     return
                 if self._src is not None and self._remote_open:  # the old server went silent: its phone is gone
-                    items.append((("event", now, "disconnect", self._peer, 1006),
-                                  LinkEvent(now, "disconnect", self._peer, self._conn, 1006)))
+                    r = self.reader
+                    items.append((("event", now, "disconnect", r.peer, 1006),
+                                  LinkEvent(now, "disconnect", r.peer, r.conn, 1006)))
                 self._src, self._seq, self._remote_open = src, 0, False
                 self._estimate()
                 log.info("zenoh: following server %s on %s", src, self.prefix)
@@ -250,25 +249,12 @@ class ZenohFeed:
             self._seq = seq
             self._last_heard = now
             t = float(obj["t"]) - self.offset  # the publisher's arrival time on our clock
-            kind = obj.get("event")
-            if kind is not None:
-                if kind == "connect":
-                    self._conn += 1
-                    self._peer = str(obj.get("peer", ""))
-                    self._remote_open = True
-                    items.append((("event", t, "connect", self._peer, None), LinkEvent(t, "connect", self._peer, self._conn)))
-                elif kind == "disconnect":
-                    self._remote_open = False
-                    code = obj.get("code") if isinstance(obj.get("code"), int) else None
-                    items.append((("event", t, "disconnect", self._peer, code),
-                                  LinkEvent(t, "disconnect", self._peer, self._conn, code)))
+            it = self.reader.item(dict(obj, t=t))
+            if isinstance(it, LinkEvent):
+                self._remote_open = it.kind == "connect"
+                items.append((("event", t, it.kind, it.peer, it.code), it))
             elif "msg" in obj:
-                out = self.parser.parse_message(obj["msg"], t, self._conn, self._peer)
-                if out.sample is None:
-                    self.drops.count(out.reason, out.detail)
-                items.append((("frame", t, obj["msg"]), out.sample))
-            else:
-                self.drops.count("zenoh: a frame the server dropped")
+                items.append((("frame", t, obj["msg"]), it))
         with self._sink_lock:  # the tap's line first, then the item (as the local link does)
             for line, it in items:
                 if self._tap:
