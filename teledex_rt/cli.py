@@ -27,6 +27,7 @@ import threading
 import time
 
 from .errors import ConfigError, TeledexError
+from .paths import out_file, out_folder
 
 log = logging.getLogger("teledex_rt.cli")
 
@@ -64,6 +65,15 @@ def link_config(args: argparse.Namespace, host: str, stale_after: float, capture
                       allow=tuple(args.allow), next_free_port=args.next_free_port, capture=capture,
                       reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover), web=args.web,
                       web_port=args.web_port)
+
+
+def source_prefix(args: argparse.Namespace) -> str:
+    """``--source``: "" for this machine's link, else the Zenoh prefix of ``zenoh:PREFIX``."""
+    if args.source == "link":
+        return ""
+    if args.source.startswith("zenoh:") and len(args.source) > len("zenoh:"):
+        return args.source[len("zenoh:"):]
+    raise ConfigError("--source", args.source, "link, or zenoh:PREFIX (the prefix a `serve --zenoh` publishes)")
 
 
 def zenoh_args(p: argparse.ArgumentParser) -> None:
@@ -297,19 +307,18 @@ def cmd_sim(args: argparse.Namespace) -> int:
     headless = args.headless or not os.environ.get("DISPLAY")
     if headless:
         _headless_gl()
-    if args.source != "link" and not (args.source.startswith("zenoh:") and len(args.source) > 6):
-        raise ConfigError("--source", args.source, "link, or zenoh:PREFIX (the prefix a `serve --zenoh` publishes)")
+    prefix = source_prefix(args)
     pipe = _pipeline(args)
     robot = sim_robot(pipe.config, pipe.dt)
     link = session = None
-    if args.source.startswith("zenoh:"):  # the phone's server on another machine
+    if prefix:  # the phone's server on another machine
         from .link.zbus import ZenohFeed
 
         session = zenoh_session(args)
-        feed = ZenohFeed(session, args.source[len("zenoh:"):], clock=time.monotonic)
-        clock, status = time.monotonic, (lambda: f"zenoh {args.source[6:]}: drops {feed.drops.snapshot() or 'none'}")
+        feed = ZenohFeed(session, prefix, clock=time.monotonic)
+        clock, status = time.monotonic, (lambda: f"zenoh {prefix}: drops {feed.drops.snapshot() or 'none'}")
         notify = lambda tick: None  # noqa: E731
-        print(f"following Zenoh {args.source[6:]}/phone", flush=True)
+        print(f"following Zenoh {prefix}/phone", flush=True)
     else:
         link = LinkServer(link_config(args, args.host, pipe.config.supervisor.stale_after, args.capture))
         feed = link.add_listener(LinkFeed())
@@ -462,29 +471,6 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
                         help="more log output (-vv: everything)")
     return p
-
-
-def out_file(field: str, path: str, new: bool = True) -> str:
-    """An output file's path, checked where it enters: its folder exists, it is not a folder, and (``new``)
-    it does not exist yet: no command overwrites a file that may hold someone's data."""
-    if os.path.isdir(path):
-        raise ConfigError(field, path, "a file path (this is a folder)")
-    if new and os.path.exists(path):
-        raise ConfigError(field, path, "a file that does not exist yet (outputs are never overwritten)")
-    parent = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(parent):
-        raise ConfigError(field, path, f"a path in an existing folder ({parent} does not exist)")
-    return path
-
-
-def out_folder(field: str, path: str) -> str:
-    """An output folder: made if missing (its parent must exist); an existing file is refused."""
-    if os.path.exists(path) and not os.path.isdir(path):
-        raise ConfigError(field, path, "a folder (this is a file)")
-    parent = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(parent):
-        raise ConfigError(field, path, f"a folder in an existing folder ({parent} does not exist)")
-    return path
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -36,3 +36,39 @@ def hand_sequence(kind: str = "world"):
     if kind not in HAND_SEQUENCES:
         raise ValueError(f"hand sequence {kind!r}: allowed {sorted(HAND_SEQUENCES)}")
     return np.load(data_file(HAND_SEQUENCES[kind]))
+
+
+def out_file(field: str, path: str, new: bool = True, what: str = "outputs") -> str:
+    """An output file's path, checked where it enters: its folder exists, it is not a folder, and (``new``)
+    it does not exist yet: no command overwrites a file that may hold someone's data (``what`` names them).
+
+    Raises:
+        ConfigError: naming ``field``, the path and what is allowed.
+    """
+    import os
+
+    from .errors import ConfigError
+
+    if os.path.isdir(path):
+        raise ConfigError(field, path, "a file path (this is a folder)")
+    if new and os.path.exists(path):
+        raise ConfigError(field, path, f"a file that does not exist yet ({what} are never overwritten)")
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(parent):
+        raise ConfigError(field, path, f"a path in an existing folder ({parent} does not exist)")
+    return path
+
+
+def out_folder(field: str, path: str) -> str:
+    """An output folder: made if missing (its parent must exist); an existing file is refused."""
+    import os
+
+    from .errors import ConfigError
+
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise ConfigError(field, path, "a folder (this is a file)")
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(parent):
+        raise ConfigError(field, path, f"a folder in an existing folder ({parent} does not exist)")
+    return path
+

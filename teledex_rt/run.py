@@ -25,6 +25,7 @@ import sys
 import numpy as np
 
 from .errors import ConfigError
+from .paths import out_file
 
 log = logging.getLogger(__name__)
 
@@ -82,16 +83,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     if robot.rate is not None and args.rate is None and abs(pipe.rate - robot.rate) > 1e-9:
         raise ConfigError("rate", pipe.rate, f"{robot.rate:g} Hz for --driver {args.driver} (controller "
                                              f"{pipe.config.name}: set rate = {robot.rate:g})")
-    if args.source != "link" and not (args.source.startswith("zenoh:") and len(args.source) > 6):
-        raise ConfigError("--source", args.source, "link, or zenoh:PREFIX (the prefix a `serve --zenoh` publishes)")
-    if args.trace and args.source != "link":
+    from .cli import source_prefix
+
+    prefix = source_prefix(args)
+    if args.trace and prefix:
         raise ConfigError("--trace", args.trace, "without --source (a trace is the stream; so is the Zenoh source)")
-    try:
-        out = open(args.out, "x", encoding="utf-8") if args.out else None  # never overwrite someone's data
-    except FileExistsError:
-        raise ConfigError("--out", args.out, "a file that does not exist yet (ticks are never overwritten)") from None
-    except OSError as exc:
-        raise ConfigError("--out", args.out, f"a file that can be created ({exc.strerror})") from None
+    out = None
+    if args.out:
+        out_file("--out", args.out, what="ticks")
+        try:
+            out = open(args.out, "x", encoding="utf-8")  # created new: never over someone's data
+        except OSError as exc:  # raced by another program, or not writable
+            raise ConfigError("--out", args.out, f"a new file that can be created ({exc.strerror})") from None
     link = None
     feed = None
     zfeed = session = None
@@ -100,11 +103,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         q0 = check_start(pipe, robot)
         pipe.reset(q0)
         clock = __import__("time").monotonic
-        if args.source.startswith("zenoh:"):
+        if prefix:
             from .cli import zenoh_session
             from .link.zbus import ZenohFeed
 
-            prefix = args.source[len("zenoh:"):]
             session = zenoh_session(args)
             feed = zfeed = ZenohFeed(session, prefix, clock=clock)
             where = f"Zenoh {prefix}/phone (ticks on {prefix}/ticks)"
@@ -234,14 +236,12 @@ def add_run_parser(sub) -> None:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """LeRobot's SO-100/SO-101 calibration on the bus at --port, written in LeRobot's format."""
-    import os
     import select
     import time
 
     from .robot.feetech import calibrate
 
-    if os.path.exists(args.out):
-        raise ConfigError("--out", args.out, "a file that does not exist yet (a calibration is never overwritten)")
+    out_file("--out", args.out, what="calibrations")
 
     def ask(text: str) -> None:
         print(text, flush=True)

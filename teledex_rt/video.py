@@ -7,9 +7,8 @@ A new file only: an existing one is never overwritten.
 
 from __future__ import annotations
 
-import os
-
 from .errors import ConfigError
+from .paths import out_file
 
 FPS = 30.0
 SIZE = (640, 480)  #: width, height [px]
@@ -27,11 +26,7 @@ class SceneVideo:
             import imageio_ffmpeg
         except ImportError:
             raise ConfigError("--video", path, "a video needs imageio-ffmpeg: pip install 'teledex-rt[video]'") from None
-        if os.path.exists(path):
-            raise ConfigError("--video", path, "a file that does not exist yet (a video is never overwritten)")
-        parent = os.path.dirname(os.path.abspath(path))
-        if not os.path.isdir(parent):
-            raise ConfigError("--video", path, f"a path in an existing folder ({parent} does not exist)")
+        out_file("--video", path, what="videos")
         if not path.lower().endswith(".mp4"):
             raise ConfigError("--video", path, "an .mp4 file")
         self.path, self.robot, self.fps, self.size = path, robot, float(fps), size

@@ -125,20 +125,21 @@ def cmd_record(args: argparse.Namespace) -> int:
     from .operator import KeyboardInput
     from .session import RecordingFeed, RecordingLinkServer
 
-    if args.source != "link" and not (args.source.startswith("zenoh:") and len(args.source) > 6):
-        raise ConfigError("--source", args.source, "link, or zenoh:PREFIX (the prefix a `serve --zenoh` publishes)")
+    from ..cli import source_prefix
+
+    prefix = source_prefix(args)
     pipe, settings, robot, cameras, demo = _build(args, live=True)
     feed = RecordingFeed(capture=args.capture)
     link = zfeed = zsession = None
     try:
-        if args.source.startswith("zenoh:"):  # the phone's server is elsewhere: its stream over Zenoh
+        if prefix:  # the phone's server is elsewhere: its stream over Zenoh
             import time
 
             from ..cli import zenoh_session
             from ..link.zbus import ZenohFeed
 
             zsession = zenoh_session(args)
-            zfeed = ZenohFeed(zsession, args.source[len("zenoh:"):], sink=feed)
+            zfeed = ZenohFeed(zsession, prefix, sink=feed)
             vibrate, clock = zfeed.vibrate, time.monotonic
         else:
             from ..cli import link_config
@@ -163,7 +164,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         _say(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {pairing_address(args.host, port).text}")
         _say(f"listening on port {port}; recording to {args.out}; task: {args.task or '-'}")
     else:
-        _say(f"following Zenoh {args.source[len('zenoh:'):]}/phone; recording to {args.out}; task: {args.task or '-'}")
+        _say(f"following Zenoh {prefix}/phone; recording to {args.out}; task: {args.task or '-'}")
     b = settings.buttons
     binds = ", ".join(f"{a} = {bd.text()}" for a, bd in b.bindings.items()) or "none"
     keys = " keys: s start, e end (keep), d discard, q quit;" if keyboard is not None and keyboard.start() else ""
