@@ -7,6 +7,7 @@
     teledex-rt retarget LANDMARKS.npy --hand allegro_right --out Q.npy   hand landmarks -> robot hand joints
     teledex-rt record --robot xarm7 --out demos.hdf5 [--task T]     record demonstrations (live, or --from-trace)
     teledex-rt replay-episode demos.hdf5 --episode N                re-run a recorded episode, compare
+    teledex-rt recover demos.hdf5                                   consolidate a killed recording
     teledex-rt export demos.hdf5 --to lerobot --out DIR             a LeRobot dataset
     teledex-rt bench [--quick] [--out DIR] [--check BASELINE.json]  latency and jitter benchmarks
     teledex-rt hardware build [--preset P] --out DIR                 the printable wrist mount: STL/STEP, guide, t_ph.toml

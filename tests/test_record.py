@@ -28,7 +28,7 @@ from teledex_rt.link.synth import write_trace  # noqa: E402
 from teledex_rt.loop import ControlLoop  # noqa: E402
 from teledex_rt.pipeline import Pipeline  # noqa: E402
 from teledex_rt.record import DemoFile, DiskFullError, FileLockedError, OperatorActions, RecordSettings, recover  # noqa: E402
-from teledex_rt.record.episodes import EpisodeLayout, TickRecord  # noqa: E402
+from teledex_rt.record.episodes import EpisodeLayout, RecordingError, TickRecord  # noqa: E402
 from teledex_rt.record.operator import KeyboardInput  # noqa: E402
 from teledex_rt.record.replay import replay_episode  # noqa: E402
 from teledex_rt.record.session import (Recorder, RecordingFeed, RecordingLinkServer, env_args, layout_for,  # noqa: E402
@@ -351,3 +351,88 @@ def test_a_client_sending_only_dropped_frames_does_not_grow_the_recorder_without
     assert len(feed._pending) == MAX_PENDING_FRAMES + 1  # the latest frames, and the connect event
     assert feed.omitted == 20_000 - MAX_PENDING_FRAMES
     assert '"event":"connect"' in feed._pending[0][1]
+
+
+def _ticks(ep, n: int, q: float = 0.0) -> None:
+    for k in range(n):
+        ep.add_tick(TickRecord(k * 0.01, np.full(2, q), np.zeros(2), np.zeros(3), np.array([1.0, 0, 0, 0]), None,
+                               "tracking", np.full(2, q)))
+
+
+def test_several_robots_share_one_file_and_one_numbering(tmp_path):
+    """Two robots write into one file at once: their episodes interleave in one numbering, each carries
+    its robot's name and env_args, robomimic's mask gets a key per robot, and a discarded number is
+    reused only when no other robot's episode began since."""
+    out = str(tmp_path / "lab.hdf5")
+    d = DemoFile(out, {"env_name": "a"}, EpisodeLayout(n=2), name="left")
+    right = d.add_robot("right", {"env_name": "b"}, EpisodeLayout(n=2))
+    left = d.robots[0]
+    _ticks(left.begin({"task": "x"}), 5, 1.0)   # demo_0: left, open ...
+    _ticks(right.begin({"task": "x"}), 7, 2.0)  # demo_1: right, open at the same time
+    assert right.keep() == 1 and left.keep() == 0
+    assert left.begin({}).index == 2 and right.begin({}).index == 3
+    assert left.discard() == 2  # right's demo_3 began since: 2 is not reused
+    assert right.discard() == 3 and left.begin({}).index == 3  # the last number is
+    left.discard()
+    with pytest.raises(RecordingError, match="'right' is recording into it already"):
+        d.add_robot("right", {}, EpisodeLayout(n=2))
+    with pytest.raises(ConfigError, match="robot name = 'train'"):
+        d.add_robot("train", {}, EpisodeLayout(n=2))
+    d.close()
+    with h5py.File(out, "r") as f:
+        assert f["data/demo_0"].attrs["robot_name"] == "left" and f["data/demo_1"].attrs["robot_name"] == "right"
+        assert f["data/demo_1"]["actions"][0].tolist() == [2.0, 2.0] and f["data/demo_1"].attrs["num_samples"] == 7
+        assert [x.decode() for x in f["mask/left"][()]] == ["demo_0"]
+        assert [x.decode() for x in f["mask/right"][()]] == ["demo_1"]
+        assert json.loads(f["data"].attrs["robots"]) == {"left": {"env_name": "a"}, "right": {"env_name": "b"}}
+        assert {f[f"sessions/{s}"].attrs["robot_name"] for s in f["sessions"]} == {"left", "right"}
+        assert f["data"].attrs["total"] == 12
+
+
+def test_an_incomplete_episode_keeps_its_number(tmp_path):
+    """incomplete/demo_N (a recorder killed mid-episode) is never given a twin data/demo_N by the next
+    recording (issue 18.9): numbering continues after it."""
+    out = str(tmp_path / "d.hdf5")
+    d = DemoFile(out, {}, EpisodeLayout(n=2))
+    _ticks(d.begin({}), 3)
+    d.keep()
+    _ticks(d.begin({}), 3)  # open at close: kept as incomplete/demo_1
+    d.close()
+    d = DemoFile(out, {}, EpisodeLayout(n=2))
+    _ticks(d.begin({}), 3)
+    assert d.keep() == 2
+    _ticks(d.begin({}), 2)  # incomplete again: demo_3, beside the earlier incomplete/demo_1
+    d.close()
+    with h5py.File(out, "r") as f:
+        assert sorted(f["data"]) == ["demo_0", "demo_2"] and sorted(f["incomplete"]) == ["demo_1", "demo_3"]
+
+
+def test_a_read_never_writes_a_killed_recording(tmp_path):
+    """replay-episode on a recording whose recorder died refuses in one line and leaves every byte as it
+    was (it used to consolidate the file: a read that wrote); `teledex-rt recover` consolidates on request."""
+    import hashlib
+
+    out = str(tmp_path / "d.hdf5")
+    d = DemoFile(out, {}, EpisodeLayout(n=2))
+    _ticks(d.begin({}), 4)
+    d.keep()
+    _ticks(d.begin({}), 3)
+    d.episode.flush()
+    os.close(d._lock_fd)  # the recorder dies here: no clean-up
+    os.unlink(out + ".lock")
+
+    def snapshot():
+        files = [out] + sorted(os.path.join(out + ".parts", n) for n in os.listdir(out + ".parts"))
+        return {p: hashlib.sha256(open(p, "rb").read()).hexdigest() for p in files}
+
+    before = snapshot()
+    cli = [sys.executable, "-m", "teledex_rt.cli"]
+    r = subprocess.run(cli + ["replay-episode", out, "--episode", "0"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "teledex-rt recover" in r.stderr and "not closed by its recorder" in r.stderr
+    assert snapshot() == before
+    r = subprocess.run(cli + ["recover", out], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "consolidated; 1 episodes; incomplete: demo_1" in r.stdout, r.stdout + r.stderr
+    assert not os.path.exists(out + ".parts")
+    r = subprocess.run(cli + ["recover", out], capture_output=True, text=True, timeout=60)
+    assert "nothing to recover" in r.stdout

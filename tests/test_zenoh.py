@@ -245,3 +245,62 @@ def test_sim_follows_a_phone_served_on_another_process():
     line = [x for x in out.splitlines() if "final EE position" in x][-1]
     final = np.array([float(v) for v in line.split("final EE position [")[1].split("]")[0].split(",")])
     np.testing.assert_allclose(final, [0.332, 0.0, 0.520], atol=0.006)  # home (0.332, 0, 0.470) + 5 cm up
+
+
+def test_one_recorder_records_two_robots_into_one_dataset(tmp_path):
+    """A storage box: one `record` follows two phone servers (two robots, two prefixes) and writes both
+    robots' episodes into one file, one numbering, each with its robot's name and mask; each replays
+    exactly; each robot followed only its own phone."""
+    import h5py
+
+    out = tmp_path / "lab.hdf5"
+    p1, p2, z1, z2 = free_port(), free_port(), free_port(), free_port()
+    s1, s2 = serve("teledex/lab/arm1", p1, z1), serve("teledex/lab/arm2", p2, z2)
+    rec = subprocess.Popen(CLI + ["record", "--source", "zenoh:teledex/lab/arm1", "--robot", "xarm7",
+                                  "--source", "zenoh:teledex/lab/arm2", "--robot", "so100",
+                                  "--zenoh-connect", f"tcp/127.0.0.1:{z1}", "--zenoh-connect", f"tcp/127.0.0.1:{z2}",
+                                  "--no-multicast", "--out", str(out), "--duration", "9", "--task", "pick"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, MUJOCO_GL="egl"))
+    R = np.eye(3)
+
+    def demo(phone, dy):
+        phone.play([app_frame(R, [0, 0, 0])] * 20)
+        phone.play([app_frame(R, [0, dy * min(1.0, i / 60), 0], button=True, button_secondary=(i < 10))
+                    for i in range(100)])  # the secondary button starts an episode ...
+        phone.play([app_frame(R, [0, dy, 0], button=True, button_secondary=(i < 10)) for i in range(30)])  # ... ends it
+        phone.close()
+
+    try:
+        a, b = connect_phone(p1), connect_phone(p2)
+        time.sleep(1.5)  # the recorder's clock estimates
+        demo(a, 0.04)  # arm1's operator moves up 4 cm ...
+        time.sleep(0.3)
+        b.play([app_frame(R, [0, 0, 0])] * 5)
+        demo(b, -0.03)  # ... then arm2's moves down 3 cm
+        stdout, err = rec.communicate(timeout=40)
+    finally:
+        rec.kill()
+        s1.kill()
+        s2.kill()
+    assert rec.returncode == 0, stdout + err
+    with h5py.File(out, "r") as f:
+        eps = {f[f"data/{d}"].attrs["robot_name"]: d for d in f["data"]}
+        assert sorted(eps) == ["arm1", "arm2"] and sorted(eps.values()) == ["demo_0", "demo_1"], stdout
+        assert eps["arm1"] == "demo_0"  # one numbering, in the order the episodes began
+        for name, d in eps.items():
+            assert [x.decode() for x in f[f"mask/{name}"][()]] == [d]
+        g1, g2 = f[f"data/{eps['arm1']}"], f[f"data/{eps['arm2']}"]
+        assert g1.attrs["robot"] == "xarm7" and g2.attrs["robot"] == "so100"
+        assert g1["actions"].shape[1] == 7 and g2["actions"].shape[1] != 7
+        robots = json.loads(f["data"].attrs["robots"])
+        assert robots["arm2"]["env_kwargs"]["robot"] == "so100"
+        up1 = g1["obs/ee_pos"][-1] - g1["obs/ee_pos"][0]
+        up2 = g2["obs/ee_pos"][-1] - g2["obs/ee_pos"][0]
+        sessions = {f[f"sessions/{s}"].attrs["robot_name"] for s in f["sessions"]}
+    # each followed its own phone: arm1 up 4 cm, arm2 down 3 cm x the so100's scale 0.5
+    assert abs(up1[2] - 0.04) < 0.01 and abs(up2[2] + 0.015) < 0.005, (up1, up2)
+    assert sessions == {"arm1", "arm2"}
+    for d in eps.values():
+        r = subprocess.run(CLI + ["replay-episode", str(out), "--episode", d.split("_")[1]], capture_output=True,
+                           text=True, timeout=120, env=dict(os.environ, MUJOCO_GL="egl"))
+        assert r.returncode == 0 and "exact match" in r.stdout, r.stdout + r.stderr

@@ -37,7 +37,9 @@ def _parse_script(text: str) -> list[tuple[float, str]]:
     return out
 
 
-def _build(args: argparse.Namespace, live: bool = False):
+def _build(args: argparse.Namespace, live: bool = False, name: str = "", shared=None):
+    """The pipeline, settings, robot, cameras and the demo file (or, with ``shared``, the channel of robot
+    ``name`` in that :class:`DemoFile`) of one robot."""
     from ..config import ControllerConfig
     from ..filter import FilterConfig
     from ..pipeline import Pipeline
@@ -76,8 +78,10 @@ def _build(args: argparse.Namespace, live: bool = False):
         # live: rendered on their own thread, so the cameras never slow the control loop
         cameras = (CameraWorker if live else CameraRig)(robot, settings.cameras, pipe.config.model.ee_frame)
     try:
-        demo = DemoFile(args.out, env_args(pipe, args.filter, args.driver, q_start), layout_for(pipe, robot, settings),
-                        compression=settings.compression, flush_period=settings.flush_period)
+        ea, layout = env_args(pipe, args.filter, args.driver, q_start), layout_for(pipe, robot, settings)
+        demo = (shared.add_robot(name, ea, layout) if shared is not None else
+                DemoFile(args.out, ea, layout, compression=settings.compression, flush_period=settings.flush_period,
+                         name=name))
     except BaseException:
         robot.disconnect()
         raise
@@ -96,6 +100,13 @@ def cmd_record(args: argparse.Namespace) -> int:
     from .session import Recorder
 
     script = _parse_script(args.actions)
+    sources, robots = args.source or ["link"], args.robot or ["xarm7"]
+    if len(sources) > 1 or args.name:
+        return _record_robots(args, sources, robots, script)
+    if len(robots) > 1:
+        raise ConfigError("--robot", " ".join(robots), "one --robot per --source zenoh:PREFIX (several robots are "
+                          "recorded from several Zenoh sources), or a single --robot")
+    args.source, args.robot = sources[0], robots[0]
     if args.from_trace:
         from .session import read_trace_lines, run_offline
 
@@ -203,6 +214,133 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0 if not summary.error else 1
 
 
+def _record_robots(args: argparse.Namespace, sources: list[str], robots: list[str], script) -> int:
+    """Several robots recorded into one file: each follows its own ``serve --zenoh PREFIX`` with its own
+    pipeline and MuJoCo robot on its own thread; the episodes share one numbering and carry the robot's
+    name (``robot_name``, ``mask/<name>``)."""
+    import threading
+    import time
+
+    from ..cli import source_prefix, zenoh_session
+    from ..link.zbus import ZenohFeed
+    from ..loop import ControlLoop
+    from .episodes import check_robot_name
+    from .session import Recorder, RecordingFeed
+
+    prefixes = []
+    for src in sources:
+        prefix = source_prefix(argparse.Namespace(source=src))
+        if not prefix:
+            raise ConfigError("--source", src, "zenoh:PREFIX for every robot of a recording of several (or named) robots (this "
+                              "machine's link serves one phone: record it alone)")
+        prefixes.append(prefix.rstrip("/"))
+    if len(robots) == 1:
+        robots = robots * len(sources)
+    if len(robots) != len(sources):
+        raise ConfigError("--robot", " ".join(robots), f"one --robot for all, or one per --source ({len(sources)})")
+    names = args.name or [p.rsplit("/", 1)[-1] for p in prefixes]
+    if len(names) != len(sources):
+        raise ConfigError("--name", " ".join(names), f"one --name per --source ({len(sources)})")
+    for n in names:
+        check_robot_name(n)
+    if len(set(names)) != len(names) or len(set(prefixes)) != len(prefixes):
+        raise ConfigError("--name" if len(set(names)) != len(names) else "--source", " ".join(names),
+                          "a distinct name and a distinct Zenoh prefix per robot")
+    for flag, value, why in (("--from-trace", args.from_trace, "a recording of one robot"),
+                             ("--capture", args.capture, "a recording of one robot (each `serve` can --capture)"),
+                             ("--driver", None if args.driver == "sim" else args.driver,
+                              "sim when recording several robots in one process (a real arm: record it where it is)")):
+        if value:
+            raise ConfigError(flag, value, why)
+
+    zsession = zenoh_session(args)
+    stations: list[dict] = []
+    demo = None
+    try:
+        for src, prefix, robot_name, name in zip(sources, prefixes, robots, names):
+            a = argparse.Namespace(**vars(args))
+            a.robot, a.source = robot_name, src
+            pipe, settings, robot, cameras, ch = _build(a, live=True, name=name, shared=demo)
+            if demo is None:
+                demo, ch = ch, ch.robots[0]
+            feed = RecordingFeed()
+            st = dict(name=name, prefix=prefix, pipe=pipe, robot=robot, feed=feed, error=None)
+            stations.append(st)
+            st["zfeed"] = ZenohFeed(zsession, prefix, sink=feed)
+            now = time.monotonic()
+            st["rec"] = Recorder(pipe, robot, ch, settings, task=args.task, vibrate=st["zfeed"].vibrate,
+                                 cameras=cameras, script=[(t + now, x) for t, x in script],
+                                 notify=lambda line, n=name: _say(f"{n}: {line}"))
+            st["loop"] = ControlLoop(pipe, feed, robot, clock=time.monotonic, start_from_measured=False)
+    except BaseException:
+        for st in stations:
+            if "zfeed" in st:
+                st["zfeed"].close()
+            if "rec" in st:
+                st["rec"].finish()
+            st["robot"].disconnect()
+        if demo is not None:
+            demo.close()
+        zsession.close()
+        raise
+
+    for st in stations:
+        _say(f"{st['name']}: {st['pipe'].config.name} following Zenoh {st['prefix']}/phone")
+    _say(f"recording {len(stations)} robots to {args.out}; task: {args.task or '-'}; engage: "
+         f"{stations[0]['pipe'].config.supervisor.enable}; episodes from each robot's phone buttons; Ctrl-C ends")
+
+    def stop_all(*_):
+        for st in stations:
+            st["loop"].stop_event.set()
+
+    signal.signal(signal.SIGINT, stop_all)
+    signal.signal(signal.SIGTERM, stop_all)
+
+    def drive(st: dict) -> None:
+        rec, feed, robot, loop = st["rec"], st["feed"], st["robot"], st["loop"]
+
+        def on_tick(tick):
+            rec.on_tick(tick, feed.lines, feed.items)
+            if tick.target_pos is not None and hasattr(robot, "set_target"):
+                robot.set_target(tick.target_pos, tick.ee_quat)
+            if rec.quit.is_set():  # this robot's operator quit (or its recording failed): the others go on
+                loop.stop_event.set()
+
+        try:
+            loop.run(duration=args.duration or None, on_tick=on_tick)
+        except BaseException as exc:  # noqa: BLE001 - reported after every robot stopped
+            st["error"] = exc
+            stop_all()
+
+    threads = [threading.Thread(target=drive, args=(st,), name=f"record-{st['name']}", daemon=True)
+               for st in stations]
+    try:
+        for th in threads:
+            th.start()
+        while any(th.is_alive() for th in threads):
+            for th in threads:
+                th.join(0.2)
+    finally:
+        stop_all()
+        for th in threads:
+            th.join(5.0)
+        summaries = []
+        for st in stations:
+            st["zfeed"].close()
+            st["feed"].close()
+            summaries.append((st["name"], st["rec"].finish()))
+            st["robot"].disconnect()
+        zsession.close()
+        demo.close()
+    for name, summary in summaries:
+        _say(f"{name}: {summary.text()}")
+    _say(f"-> {args.out}")
+    for st in stations:
+        if st["error"] is not None:
+            raise st["error"]
+    return 0 if not any(s.error for _, s in summaries) else 1
+
+
 def cmd_replay_episode(args: argparse.Namespace) -> int:
     from ..cli import _headless_gl
 
@@ -212,6 +350,23 @@ def cmd_replay_episode(args: argparse.Namespace) -> int:
     rep = replay_episode(args.file, args.episode, video=args.video)
     _say(rep.text())
     return 0 if rep.exact else 1
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    """Consolidate a recording whose recorder was killed (the one command that rewrites it on request)."""
+    import os
+
+    from .episodes import _open_read, recover
+
+    if not os.path.exists(args.file) and not os.path.isdir(os.path.abspath(args.file) + ".parts"):
+        raise ConfigError("FILE", args.file, "a recording (.hdf5) that exists")
+    done = recover(args.file)
+    with _open_read(args.file) as f:
+        n = len(f["data"]) if "data" in f else 0
+        inc = sorted(f["incomplete"]) if "incomplete" in f else []
+    _say(f"{args.file}: {'consolidated' if done else 'nothing to recover (closed cleanly)'}; {n} episodes"
+         + (f"; incomplete: {', '.join(inc)}" if inc else ""))
+    return 0
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -228,7 +383,9 @@ def add_record_parsers(sub) -> None:
 
     r = sub.add_parser("record", help="record demonstration episodes (phone buttons / keyboard) into HDF5")
     _link_args(r)
-    r.add_argument("--robot", default="xarm7", help="controller name (controllers/) or .toml path")
+    r.add_argument("--robot", action="append", default=None,
+                   help="controller name (controllers/) or .toml path (default xarm7); repeat, one per --source, "
+                        "to record several robots")
     r.add_argument("--filter", default="default", help="filter preset (filters/) or .toml path")
     r.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default: the controller's)")
     r.add_argument("--out", required=True, help="the .hdf5 file (robomimic layout; appended to if it exists)")
@@ -243,8 +400,12 @@ def add_record_parsers(sub) -> None:
     r.add_argument("--capture", metavar="FILE.jsonl", help="live: also write the raw stream to a trace")
     r.add_argument("--no-qr", action="store_true")
     r.add_argument("--duration", type=float, default=0.0, help="live: stop after this many seconds (0: Ctrl-C)")
-    r.add_argument("--source", default="link", metavar="link|zenoh:PREFIX",
-                   help="live: the phone's stream from this machine's link (default) or a `serve --zenoh PREFIX`")
+    r.add_argument("--source", action="append", default=None, metavar="link|zenoh:PREFIX",
+                   help="live: the phone's stream from this machine's link (default) or a `serve --zenoh PREFIX`; "
+                        "repeat (zenoh: only) to record several robots into one file")
+    r.add_argument("--name", action="append", default=None,
+                   help="several robots: each one's name in the file (robot_name, mask/NAME; default: the last "
+                        "part of its prefix, teledex/arm1 -> arm1)")
     r.add_argument("--driver", choices=("sim", "franka"), default="sim",
                    help="sim (MuJoCo, default) or franka (a real arm through pylibfranka, measured state recorded)")
     r.add_argument("--robot-host", dest="robot_host", default="", help="--driver franka: the robot's address")
@@ -260,6 +421,10 @@ def add_record_parsers(sub) -> None:
     p.add_argument("--episode", type=int, required=True, help="N of data/demo_N")
     p.add_argument("--video", metavar="FILE.mp4", help="also write a video of the replayed episode's MuJoCo scene")
     p.set_defaults(func=cmd_replay_episode)
+
+    c = sub.add_parser("recover", help="consolidate a recording whose recorder was killed (keeps every finished episode)")
+    c.add_argument("file")
+    c.set_defaults(func=cmd_recover)
 
     e = sub.add_parser("export", help="export a demonstration file (to a LeRobot dataset)")
     e.add_argument("file")

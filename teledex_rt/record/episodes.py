@@ -3,9 +3,10 @@
 The file ``demos.hdf5`` that readers open always has robomimic's layout::
 
     data                      attrs: total (samples), env_args (JSON: robot, controller file and its sha256,
-                              filter preset and its sha256, control rate, teledex-rt version)
+                              filter preset and its sha256, control rate, teledex-rt version; in a consolidated
+                              file the latest episode's), robots (several robots only: JSON name -> env_args)
     data/demo_N               attrs: num_samples, task, model_file, complete (True), robot, session, tick_start,
-                              env_args
+                              env_args, robot_name (several robots only)
     data/demo_N/obs/t                  (T,)    tick time [s]
     data/demo_N/obs/joint_pos          (T, n)  measured joint positions [rad] (after the tick's command)
     data/demo_N/obs/joint_vel          (T, n)  measured joint velocities [rad/s]
@@ -21,12 +22,18 @@ The file ``demos.hdf5`` that readers open always has robomimic's layout::
                                        dones 1 at the last sample only
     mask/train, mask/valid             demo names (bytes): every 10th episode (at least one when there are
                                        two or more) is valid, the others train; rewritten with each episode
+    mask/<robot name>                  several robots: that robot's demos (robomimic's filter key)
     data/demo_N/phone/t, phone/msg     (P,)    arrival time [s] and the frame as a trace line (JSON text)
     sessions/<id>                      the whole phone stream of a recording session and every tick time:
                                        what ``replay-episode`` re-runs (the pipeline's state at an episode's
                                        start depends on everything before it)
     incomplete/demo_N                  an episode that was open when the recorder was killed (complete=False),
                                        up to its last flush; outside ``data`` so robomimic readers never see it
+
+Several robots (:meth:`DemoFile.add_robot`, ``record --source zenoh:A --source zenoh:B``) write into one
+file through one :class:`RobotChannel` each (its own session log and open episode); their episodes share
+one numbering, in the order they began. An ``incomplete/demo_N`` keeps its number: a later recording
+continues after it.
 
 How a SIGKILL never corrupts it: while recording, nothing is written into ``demos.hdf5`` in place.
 Each open episode (and the session log) is its own HDF5 file in ``demos.hdf5.parts/``, all datasets
@@ -209,7 +216,7 @@ class _Appender:
 class SessionLog:
     """The whole phone stream of one recording session and every tick time (SWMR, appended)."""
 
-    def __init__(self, path: str, session_id: str, env_args: dict):
+    def __init__(self, path: str, session_id: str, env_args: dict, robot_name: str = ""):
         import h5py
 
         self.path, self.id = path, session_id
@@ -218,6 +225,8 @@ class SessionLog:
             g = self.f.create_group("session")
             g.attrs["id"] = session_id
             g.attrs["env_args"] = json.dumps(env_args)
+            if robot_name:
+                g.attrs["robot_name"] = robot_name
             g.attrs["created"] = time.strftime("%Y-%m-%dT%H:%M:%S")
             self.ticks = _Appender(g, {"tick_t": ((), "f8")}, chunk=4096)
             self.phone = _Appender(g.create_group("phone"), {"t": ((), "f8"), "tick": ((), "i8"), "msg": ((), "str")},
@@ -361,9 +370,10 @@ def _add_rewards_dones(g, n: int) -> None:
         g.create_dataset(key, data=value)
 
 
-def _write_mask(f, names) -> None:
+def _write_mask(f, names, robots: dict | None = None) -> None:
     """robomimic's ``mask/train`` and ``mask/valid`` (demo names as bytes): every 10th demo is valid (at
-    least one when there are two or more), the rest train."""
+    least one when there are two or more), the rest train; and, in a file of several robots, one filter
+    key per robot, ``mask/<robot name>`` (``robots``: name -> its demo names)."""
     names = sorted(names, key=lambda d: int(d.split("_")[1]))
     valid = [d for k, d in enumerate(names) if k % 10 == 9]
     if not valid and len(names) >= 2:
@@ -374,6 +384,34 @@ def _write_mask(f, names) -> None:
     m = f.create_group("mask")
     m.create_dataset("train", data=np.array(train, dtype="S16"))
     m.create_dataset("valid", data=np.array(valid, dtype="S16"))
+    for robot, demos in sorted((robots or {}).items()):
+        m.create_dataset(robot, data=np.array(sorted(demos, key=_demo_key), dtype="S16"))
+
+
+def _text_attr(v) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def _write_summary(f, data, env_args) -> None:
+    """``data``'s attributes (``total`` samples, ``env_args``; with named robots ``robots``: JSON name ->
+    env_args) and the masks, from the episodes in ``data``."""
+    total = 0
+    robots: dict[str, list[str]] = {}
+    robot_env: dict[str, dict] = {}
+    for d in data:
+        a = data[d].attrs
+        total += int(a.get("num_samples", 0))
+        name = _text_attr(a.get("robot_name", ""))
+        if name:
+            robots.setdefault(name, []).append(d)
+            if "env_args" in a:
+                robot_env[name] = json.loads(_text_attr(a["env_args"]))
+    data.attrs["total"] = total
+    if env_args is not None:
+        data.attrs["env_args"] = env_args if isinstance(env_args, (str, bytes)) else json.dumps(env_args)
+    if robot_env:
+        data.attrs["robots"] = json.dumps(robot_env)
+    _write_mask(f, list(data), robots)
 
 
 def _copy_group(src, dst_parent, name: str, attrs: dict | None = None) -> None:
@@ -400,8 +438,125 @@ def _open_read(path: str):
             raise RecordingError(f"{path} is not an HDF5 recording ({str(exc).split('(')[-1].rstrip(')')})") from None
 
 
+#: a robot's name in a shared recording: robomimic's filter key ``mask/<name>`` lists its episodes
+ROBOT_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,31}$")
+_RESERVED_NAMES = ("train", "valid")
+
+
+def check_robot_name(name: str) -> str:
+    """A robot's name for a shared recording (``mask/<name>``, the ``robot_name`` attribute), checked."""
+    if not ROBOT_NAME_RE.match(name) or name in _RESERVED_NAMES:
+        from ..errors import ConfigError
+
+        raise ConfigError("robot name", name, "a letter then up to 31 letters, digits, '_' or '-' (not train or "
+                          "valid: those are robomimic's own masks)")
+    return name
+
+
+class RobotChannel:
+    """One robot's share of a :class:`DemoFile`: its own session log and its own open episode.
+
+    A file recorded from several robots has one channel per robot (:meth:`DemoFile.add_robot`); the
+    episodes of all of them share one numbering (``data/demo_N``) and each carries ``robot_name``.
+    The :class:`~teledex_rt.record.session.Recorder` writes through a channel exactly as through a
+    one-robot :class:`DemoFile` (``begin``, ``keep``, ``discard``, ``episode``, ``session``, ``close``).
+    """
+
+    def __init__(self, owner: "DemoFile", name: str, env_args: dict, layout: EpisodeLayout):
+        self.owner, self.name, self.env_args, self.layout = owner, name, env_args, layout
+        self.path = owner.path
+        self.episode: EpisodeWriter | None = None
+        self.session_id = uuid.uuid4().hex[:12]
+        self.session = SessionLog(os.path.join(owner.parts, f"session_{self.session_id}.h5"), self.session_id,
+                                  env_args, name)
+
+    def begin(self, attrs: dict) -> EpisodeWriter:
+        """Open the next episode ``demo_N`` of the file for this robot, with these attributes."""
+        if self.episode is not None:
+            raise RecordingError(f"{self.path}: an episode is already open (demo_{self.episode.index})")
+        o = self.owner
+        attrs = {**attrs, "session": self.session_id, "env_args": json.dumps(self.env_args)}
+        if self.name:
+            attrs["robot_name"] = self.name
+        with o._mutex:
+            i = o.next_index
+            o.next_index += 1
+        try:
+            self.episode = EpisodeWriter(os.path.join(o.parts, f"demo_{i}.partial.h5"), i, self.layout, attrs,
+                                         o.compression, o.flush_period)
+        except BaseException:
+            with o._mutex:
+                if o.next_index == i + 1:
+                    o.next_index = i
+            raise
+        log.info("episode demo_%d started%s", i, f" ({self.name})" if self.name else "")
+        return self.episode
+
+    def keep(self, attrs: dict | None = None) -> int:
+        """Finish the open episode: it becomes ``data/demo_N`` (complete) in the file, with ``attrs`` added
+        (e.g. the achieved camera rate). Returns N."""
+        import h5py
+
+        ep = self._take()
+        ep.close()
+        self.session.flush()
+        o = self.owner
+        final = os.path.join(o.parts, f"demo_{ep.index}.h5")
+        tmp = final + ".tmp"
+        with _io(final, "finishing the episode"):
+            with _open_read(ep.path) as src, h5py.File(tmp, "w") as dst:
+                g = src[ep.group_name]
+                _copy_group(g, dst.require_group("data"), g.name.split("/")[-1],
+                            {"num_samples": ep.num_samples, "complete": True, **(attrs or {})})
+                _add_rewards_dones(dst["data"][g.name.split("/")[-1]], ep.num_samples)
+            _fsync_file(tmp)
+            os.replace(tmp, final)
+            _fsync_dir(o.parts)
+            os.unlink(ep.path)
+        with o._mutex:
+            o.finished.append(ep.index)
+            o._write_index()
+        log.info("episode demo_%d kept: %d samples", ep.index, ep.num_samples)
+        return ep.index
+
+    def discard(self) -> int:
+        """Drop the open episode (nothing of it reaches the file). Returns its number (reused next, unless
+        another robot's episode began since)."""
+        ep = self._take()
+        try:
+            ep.f.close()
+        finally:
+            ep.f = None
+            with contextlib.suppress(OSError):
+                os.unlink(ep.path)
+            with self.owner._mutex:
+                if self.owner.next_index == ep.index + 1:
+                    self.owner.next_index = ep.index
+        log.info("episode demo_%d discarded", ep.index)
+        return ep.index
+
+    def _take(self) -> EpisodeWriter:
+        if self.episode is None:
+            raise RecordingError(f"{self.path}: no episode is open")
+        ep, self.episode = self.episode, None
+        return ep
+
+    def close(self) -> None:
+        """This robot is done: an episode still open is kept as ``incomplete/demo_N`` when the file is
+        closed; the session log is closed. The file stays open for the other robots."""
+        if self.session.f is None:
+            return
+        if self.episode is not None:
+            self.episode.close()
+            self.episode = None
+        self.session.close()
+
+
 class DemoFile:
     """A robomimic demonstration file being recorded. See the module docstring for the scheme.
+
+    It is also the channel of its first robot (``begin``, ``keep``, ``discard``, ``episode``, ``session``
+    act on it); :meth:`add_robot` adds another robot recording into the same file.
 
     Args:
         path: The .hdf5 file (created, or appended to: its episodes are kept and numbering continues).
@@ -409,6 +564,7 @@ class DemoFile:
         layout: Dataset shapes of every episode.
         compression: gzip level of images, 0..9.
         flush_period: The open episode is flushed at least this often [s].
+        name: The first robot's name in a file shared by several robots ("" alone: no ``robot_name``).
 
     Raises:
         FileLockedError: another recorder holds the file.
@@ -416,30 +572,36 @@ class DemoFile:
     """
 
     def __init__(self, path: str | os.PathLike, env_args: dict, layout: EpisodeLayout, compression: int = 4,
-                 flush_period: float = 0.5):
+                 flush_period: float = 0.5, name: str = ""):
+        import threading
+
+        if name:
+            check_robot_name(name)
         self.path = os.path.abspath(os.fspath(path))
         self.parts = self.path + ".parts"
         self.env_args = env_args
         self.layout = layout
         self.compression = compression
         self.flush_period = flush_period
+        self._mutex = threading.RLock()  # numbering and the index, shared by the robots' threads
         self._lock_fd = self._lock()
-        self.episode: EpisodeWriter | None = None
         self.finished: list[int] = []
         self.base_demos: list[str] = []
+        self.robots: list[RobotChannel] = []
         try:
             recover(self.path, _locked=True)
             with _io(self.parts, "creating the parts folder"):
                 os.makedirs(self.parts, exist_ok=False)
+            used: list[str] = []
             if os.path.exists(self.path):
                 with _io(self.path, "reading the existing file"):
                     with _open_read(self.path) as f:
                         self.base_demos = sorted(f["data"].keys(), key=_demo_key) if "data" in f else []
+                        used = list(f["incomplete"].keys()) if "incomplete" in f else []
                 os.replace(self.path, os.path.join(self.parts, "base.h5"))
-            self.next_index = 1 + max([_demo_key(d) for d in self.base_demos], default=-1)
-            self.session_id = uuid.uuid4().hex[:12]
-            self.session = SessionLog(os.path.join(self.parts, f"session_{self.session_id}.h5"), self.session_id,
-                                      env_args)
+            # an incomplete episode's number is taken too: no data/demo_N beside an incomplete/demo_N
+            self.next_index = 1 + max([_demo_key(d) for d in self.base_demos + used], default=-1)
+            self.robots.append(RobotChannel(self, name, env_args, layout))
             self._write_index()
         except BaseException:
             try:  # a start that failed before anything of ours is in it leaves no folder behind
@@ -449,6 +611,48 @@ class DemoFile:
                 pass
             self._unlock()
             raise
+
+    def add_robot(self, name: str, env_args: dict, layout: EpisodeLayout) -> RobotChannel:
+        """Another robot recording into this file: its channel (own session log, own open episode).
+        Every robot of a shared file has a distinct name (the first one's is ``name`` at construction)."""
+        check_robot_name(name)
+        taken = [r.name for r in self.robots]
+        if "" in taken:
+            raise RecordingError(f"{self.path}: give the first robot a name too (DemoFile(..., name=...)) to "
+                                 "record several robots into one file")
+        if name in taken:
+            raise RecordingError(f"{self.path}: a robot named {name!r} is recording into it already; each robot "
+                                 "needs its own name")
+        with self._mutex:
+            ch = RobotChannel(self, name, env_args, layout)
+            self.robots.append(ch)
+        return ch
+
+    # ---------------------------------------------------------------- the first robot's channel
+    @property
+    def episode(self) -> EpisodeWriter | None:
+        return self.robots[0].episode
+
+    @property
+    def session(self) -> SessionLog:
+        return self.robots[0].session
+
+    @property
+    def session_id(self) -> str:
+        return self.robots[0].session_id
+
+    def begin(self, attrs: dict) -> EpisodeWriter:
+        """Open episode ``demo_<next_index>`` with these attributes (task, model_file, ...)."""
+        return self.robots[0].begin(attrs)
+
+    def keep(self, attrs: dict | None = None) -> int:
+        """Finish the open episode: it becomes ``data/demo_N`` (complete) in the file, with ``attrs`` added
+        (e.g. the achieved camera rate). Returns N."""
+        return self.robots[0].keep(attrs)
+
+    def discard(self) -> int:
+        """Drop the open episode (nothing of it reaches the file). Returns its number (reused next)."""
+        return self.robots[0].discard()
 
     # ---------------------------------------------------------------- locking
     def _lock(self) -> int:
@@ -478,62 +682,7 @@ class DemoFile:
             os.close(self._lock_fd)
             self._lock_fd = None
 
-    # ---------------------------------------------------------------- episodes
-    def begin(self, attrs: dict) -> EpisodeWriter:
-        """Open episode ``demo_<next_index>`` with these attributes (task, model_file, ...)."""
-        if self.episode is not None:
-            raise RecordingError(f"{self.path}: an episode is already open (demo_{self.episode.index})")
-        i = self.next_index
-        attrs = {**attrs, "session": self.session_id, "env_args": json.dumps(self.env_args)}
-        self.episode = EpisodeWriter(os.path.join(self.parts, f"demo_{i}.partial.h5"), i, self.layout, attrs,
-                                     self.compression, self.flush_period)
-        log.info("episode demo_%d started", i)
-        return self.episode
-
-    def keep(self, attrs: dict | None = None) -> int:
-        """Finish the open episode: it becomes ``data/demo_N`` (complete) in the file, with ``attrs`` added
-        (e.g. the achieved camera rate). Returns N."""
-        import h5py
-
-        ep = self._take()
-        ep.close()
-        self.session.flush()
-        final = os.path.join(self.parts, f"demo_{ep.index}.h5")
-        tmp = final + ".tmp"
-        with _io(final, "finishing the episode"):
-            with _open_read(ep.path) as src, h5py.File(tmp, "w") as dst:
-                g = src[ep.group_name]
-                _copy_group(g, dst.require_group("data"), g.name.split("/")[-1],
-                            {"num_samples": ep.num_samples, "complete": True, **(attrs or {})})
-                _add_rewards_dones(dst["data"][g.name.split("/")[-1]], ep.num_samples)
-            _fsync_file(tmp)
-            os.replace(tmp, final)
-            _fsync_dir(self.parts)
-            os.unlink(ep.path)
-        self.finished.append(ep.index)
-        self.next_index = ep.index + 1
-        self._write_index()
-        log.info("episode demo_%d kept: %d samples", ep.index, ep.num_samples)
-        return ep.index
-
-    def discard(self) -> int:
-        """Drop the open episode (nothing of it reaches the file). Returns its number (reused next)."""
-        ep = self._take()
-        try:
-            ep.f.close()
-        finally:
-            ep.f = None
-            with contextlib.suppress(OSError):
-                os.unlink(ep.path)
-        log.info("episode demo_%d discarded", ep.index)
-        return ep.index
-
-    def _take(self) -> EpisodeWriter:
-        if self.episode is None:
-            raise RecordingError(f"{self.path}: no episode is open")
-        ep, self.episode = self.episode, None
-        return ep
-
+    # ---------------------------------------------------------------- the index
     def _write_index(self) -> None:
         """Rewrite ``demos.hdf5`` as links to every finished episode (.tmp + atomic rename)."""
         import h5py
@@ -543,16 +692,11 @@ class DemoFile:
         with _io(self.path, "updating the episode index"):
             with h5py.File(tmp, "w") as f:
                 g = f.create_group("data")
-                total = 0
                 for d in self.base_demos:
                     g[d] = h5py.ExternalLink(f"{rel}/base.h5", f"/data/{d}")
                 for i in self.finished:
                     g[f"demo_{i}"] = h5py.ExternalLink(f"{rel}/demo_{i}.h5", f"/data/demo_{i}")
-                for d in g:
-                    total += int(g[d].attrs.get("num_samples", 0))
-                g.attrs["total"] = total
-                g.attrs["env_args"] = json.dumps(self.env_args)
-                _write_mask(f, list(g))
+                _write_summary(f, g, self.env_args)
             _fsync_file(tmp)
             os.replace(tmp, self.path)
             _fsync_dir(os.path.dirname(self.path))
@@ -561,10 +705,8 @@ class DemoFile:
         """End the recording: an episode still open is kept as ``incomplete/demo_N``; then everything is
         consolidated into one self-contained file and the lock is released."""
         try:
-            if self.episode is not None:  # an open episode at a clean exit is kept as incomplete
-                self.episode.close()
-                self.episode = None
-            self.session.close()
+            for r in self.robots:  # an open episode at a clean exit is kept as incomplete
+                r.close()
             recover(self.path, _locked=True)
         finally:
             self._unlock()
@@ -652,7 +794,6 @@ def recover(path: str | os.PathLike, _locked: bool = False) -> bool:
     with _io(path, "consolidating the recording"):
         with h5py.File(tmp, "w") as out:
             data = out.create_group("data")
-            total = 0
             if os.path.exists(base):
                 with _open_read(base) as b:
                     for key in ("data", "sessions", "incomplete"):
@@ -688,12 +829,7 @@ def recover(path: str | os.PathLike, _locked: bool = False) -> bool:
                 except (OSError, KeyError) as exc:
                     log.warning("%s: session log %s could not be read (%s); replay-episode will not work for "
                                 "its episodes", path, s, exc)
-            for d in data:
-                total += int(data[d].attrs.get("num_samples", 0))
-            data.attrs["total"] = total
-            _write_mask(out, list(data))
-            if env_args is not None:
-                data.attrs["env_args"] = env_args
+            _write_summary(out, data, env_args)
         _fsync_file(tmp)
         os.replace(tmp, path)
         _fsync_dir(os.path.dirname(path))

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .episodes import RecordingError, _open_read, recover, sha256_file
+from .episodes import RecordingError, _open_read, sha256_file
 from .session import parse_lines
 
 log = logging.getLogger(__name__)
@@ -87,8 +87,10 @@ def replay_episode(path: str | os.PathLike, episode: int, video: str | None = No
     from ..sim import sim_robot
 
     path = os.fspath(path)
-    if os.path.isdir(os.path.abspath(path) + ".parts"):
-        recover(path)  # a crashed recording: consolidate first (refused while a recorder runs)
+    if os.path.isdir(os.path.abspath(path) + ".parts"):  # a read never writes: consolidating is asked for
+        raise RecordingError(f"{path} was not closed by its recorder (killed, or still recording): run "
+                             f"`teledex-rt recover {path}` first (every finished episode is kept), or let the next "
+                             "`record` on it do so")
     with _open_read(path) as f:
         name = f"data/demo_{episode}" if f"data/demo_{episode}" in f else f"incomplete/demo_{episode}"
         if name not in f:
