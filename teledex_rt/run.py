@@ -88,6 +88,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     prefix = source_prefix(args)
     if args.trace and prefix:
         raise ConfigError("--trace", args.trace, "without --source (a trace is the stream; so is the Zenoh source)")
+    if args.ros2:
+        from .link.ros2 import _typestore, check_namespace
+
+        ros_ns = check_namespace(args.ros2_namespace or prefix or f"teledex/{pipe.config.name}")
+        if not 0 <= args.ros2_domain <= 232:
+            raise ConfigError("--ros2-domain", args.ros2_domain, "a ROS 2 domain id, an integer in [0, 232]")
+        _typestore()  # the ros2 extra is there, before any robot is connected
+        if not (0 < args.ros2_rate <= pipe.rate):
+            raise ConfigError("--ros2-rate", args.ros2_rate, f"a rate in (0, {pipe.rate:g}] Hz (the control rate)")
     out = None
     if args.out:
         out_file("--out", args.out, what="ticks")
@@ -97,7 +106,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise ConfigError("--out", args.out, f"a new file that can be created ({exc.strerror})") from None
     link = None
     feed = None
-    zfeed = session = None
+    zfeed = session = ros = None
     try:
         robot.connect()
         q0 = check_start(pipe, robot)
@@ -132,12 +141,23 @@ def cmd_run(args: argparse.Namespace) -> int:
 
                 print(web_text(link, args.bind), flush=True)
             where = f"the phone (port {port})"
+        if args.ros2:
+            from .link.ros2 import Ros2Publisher
+
+            if session is None:
+                from .cli import zenoh_session
+
+                session = zenoh_session(args)
+            ros = Ros2Publisher(session, ros_ns, pipe.config.model.joints, pipe.config.model.base_frame,
+                                mode=args.ros2, domain=args.ros2_domain, rate=args.ros2_rate)
+            print(f"ROS 2 ({args.ros2}): /{ros_ns}/joint_command, joint_states, ee_target, status at "
+                  f"{args.ros2_rate:g} Hz" + (f" (domain {args.ros2_domain})" if args.ros2 == "rmw" else ""), flush=True)
         mode = "DRY RUN: nothing is sent" if args.dry_run else f"enable: {pipe.config.supervisor.enable}"
         print(f"{pipe.config.name} via {args.driver} at {pipe.rate:.0f} Hz from {where}; start "
               f"q = {np.round(q0, 3).tolist()} rad; {mode}; Ctrl-C {'brakes and stops' if robot.real else 'stops'}",
               flush=True)
         loop = ControlLoop(pipe, feed, robot, clock=clock)
-        loop.measure = out is not None
+        loop.measure = out is not None or ros is not None
         signal.signal(signal.SIGINT, lambda *_: loop.stop_event.set())
         signal.signal(signal.SIGTERM, lambda *_: loop.stop_event.set())
         if isinstance(feed, TraceFeed):
@@ -151,6 +171,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             st, cmd = loop.state, loop.command
             if notify is not None:
                 notify(tick)
+            if ros is not None and not args.dry_run:
+                ros.tick(tick, None if st is None else st.q, None if st is None else st.dq)
             if out is not None or zfeed is not None:
                 line = tick.to_json()
                 if st is not None:
@@ -180,8 +202,11 @@ def cmd_run(args: argparse.Namespace) -> int:
             feed.stop()
         if link is not None:
             link.stop()
+        if ros is not None:
+            ros.close()
         if zfeed is not None:
             zfeed.close()
+        if session is not None:
             session.close()
         robot.disconnect()
         if out is not None:
@@ -229,6 +254,13 @@ def add_run_parser(sub) -> None:
     from .cli import zenoh_args
 
     zenoh_args(r)
+    r.add_argument("--ros2", choices=("bridge", "rmw"), default="",
+                   help="also publish the commands as ROS 2 messages over Zenoh: for zenoh-bridge-ros2dds (bridge) "
+                        "or rmw_zenoh (rmw); README 'ROS 2'")
+    r.add_argument("--ros2-namespace", default="", metavar="NS",
+                   help="the ROS 2 topics' namespace (default: the --source zenoh: prefix, else teledex/<robot>)")
+    r.add_argument("--ros2-domain", type=int, default=0, help="--ros2 rmw: the ROS 2 domain id (default 0)")
+    r.add_argument("--ros2-rate", type=float, default=100.0, help="--ros2: messages per second per topic [Hz] (default 100)")
     r.add_argument("--capture", metavar="FILE.jsonl", help="also record the raw phone stream")
     r.add_argument("--no-qr", action="store_true")
     r.set_defaults(func=cmd_run)
