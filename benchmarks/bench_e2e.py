@@ -5,8 +5,10 @@ then held, then a slow seeded reach) at 60 Hz, then as a 1 kHz flood. This
 process runs the real link, the xArm7 pipeline and the live 500 Hz
 ControlLoop against the MuJoCo robot. For each frame the pipeline consumed,
 latency = end of the tick that consumed it - the client's send time
-(both on CLOCK_MONOTONIC). Under the flood the link is latest-wins toward the
-loop only through a bounded queue: memory before and after is reported.
+(both on CLOCK_MONOTONIC). Under the flood the link takes at most its
+max_frame_rate (240 frames/s) and drops the rest unread (counted); what it
+takes reaches the loop through a bounded queue: memory before and after is
+reported.
 
     python benchmarks/bench_e2e.py [--quick] [--json OUT.json]
 """
@@ -58,6 +60,20 @@ def _run(rate: float, n: int) -> dict:
     feed = link.add_listener(LinkFeed())
     port = link.start()
     loop = ControlLoop(pipe, feed, robot, clock=link.now)
+    # frame number (1, 2, ... as sent) of each sample: a flood's frames beyond the link's budget are
+    # dropped unread, so a sample's seq is not its frame's number
+    frame_of: dict[int, int] = {}
+    counted = [0]
+    on_frame = link._on_frame
+
+    def numbered(message, conn, peer):
+        counted[0] += 1
+        before = link._parser.last_seq
+        on_frame(message, conn, peer)
+        if link._parser.last_seq != before:
+            frame_of[link._parser.last_seq] = counted[0]
+
+    link._on_frame = numbered
     pending: list[int] = []
     reflected: dict[int, float] = {}
     orig = pipe.feed_many
@@ -89,11 +105,14 @@ def _run(rate: float, n: int) -> dict:
     if out.returncode != 0:
         raise RuntimeError(out.stderr)
     sent = json.loads(out.stdout.strip().splitlines()[-1])
-    lat = np.array([(reflected[s] - sent[s - 1]) * 1e6 for s in sorted(reflected) if s - 1 < len(sent)])
+    drops = link.status().drops
+    lat = np.array([(reflected[s] - sent[frame_of[s] - 1]) * 1e6 for s in sorted(reflected)
+                    if s in frame_of and frame_of[s] - 1 < len(sent)])
     return {
         "rate_hz": rate,
         "frames_sent": n,
         "frames_consumed": len(reflected),
+        "dropped_over_rate": int(drops.get("over_rate", 0)),
         "engaged": pipe.counters.engagements,
         "latency_us": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
                        "max": float(lat.max()), "n": int(len(lat))},
@@ -108,11 +127,12 @@ def run(quick: bool = False) -> dict:
     n60, nflood = (240, 2000) if quick else (1200, 10000)
     _run(60.0, 60)  # warm-up
     results = [_run(60.0, n60), _run(1000.0, nflood)]
-    rows = ["| stream | frames sent / consumed | sent -> tick reflecting it: median / p99 / max [us] | RSS growth [MB] "
-            "| loop misses |", "|---|---|---|---|---|"]
+    rows = ["| stream | frames sent / consumed / dropped unread (over the link's 240/s) | sent -> tick reflecting it: "
+            "median / p99 / max [us] | RSS growth [MB] | loop misses |", "|---|---|---|---|---|"]
     for r in results:
         lt = r["latency_us"]
-        rows.append(f"| {r['rate_hz']:.0f} Hz | {r['frames_sent']} / {r['frames_consumed']} | {lt['median']:.0f} / "
+        rows.append(f"| {r['rate_hz']:.0f} Hz | {r['frames_sent']} / {r['frames_consumed']} / {r['dropped_over_rate']} | "
+                    f"{lt['median']:.0f} / "
                     f"{lt['p99']:.0f} / {lt['max']:.0f} | {r['rss_growth_mb']:+.1f} | {r['loop_misses']} |")
     return {"suite": "e2e", "config": {"robot": "xarm7", "filter": "default", "control_rate_hz": 500, "seed": SEED,
                                       "client": "separate process, app frames, deadman pressed from frame 10"},

@@ -14,7 +14,10 @@ sends app frames with a hand (about 3 KB each) over loopback, at the app's
 Baseline, same process, same client: a bare ``websockets`` server that only
 ``json.loads`` each frame and notifies the consumer (no validation, no
 policy). The ratio ours / bare shows what validation and safety cost.
-Memory: this process's RSS before and after the flood.
+Memory: this process's RSS before and after the flood. Our link runs with
+``max_frame_rate = 2000`` here, so the flood's every frame is parsed (the
+per-frame work is what this suite measures; by default a flood beyond 240
+frames/s is dropped unread: the e2e suite).
 
     python benchmarks/bench_link.py [--quick] [--json OUT.json]
 """
@@ -104,7 +107,9 @@ class _Bare:
 
 def _run(kind: str, rate: float, n: int) -> dict:
     if kind == "ours":
-        link = LinkServer(LinkConfig(host="127.0.0.1", port=0))
+        # every frame parsed, also in the flood: this suite measures the per-frame work (the default
+        # max_frame_rate of 240/s would drop most of a flood unread; the e2e suite shows that)
+        link = LinkServer(LinkConfig(host="127.0.0.1", port=0, max_frame_rate=2000.0))
         port = link.start()
         origin = link.clock_origin
 
@@ -144,7 +149,9 @@ def _run(kind: str, rate: float, n: int) -> dict:
     if out.returncode != 0:
         raise RuntimeError(out.stderr)
     sent = json.loads(out.stdout.strip().splitlines()[-1])
-    seq = np.array([s for s, _, _ in seen])
+    if not seen:
+        raise RuntimeError(f"{kind} link: no frame reached the consumer within 2 s of {n} sent at {rate:g} Hz")
+    seq = np.array([s for s, _, _ in seen], dtype=int)
     arr = np.array([a for _, a, _ in seen])
     avail = np.array([v for _, _, v in seen])
     a2v = (avail - arr) * 1e6

@@ -56,6 +56,8 @@ def _link_args(p: argparse.ArgumentParser, host_flag: str = "--host", port_flag:
     p.add_argument("--web", action="store_true",
                    help="also serve the browser client (any phone, e.g. Android): HTTPS, paired by a one-time token")
     p.add_argument("--web-port", type=int, default=8889, help="the browser client's HTTPS port (default 8889)")
+    p.add_argument("--max-frame-rate", type=float, default=240.0, metavar="HZ",
+                   help="the phone's frames taken per second; a flood beyond is dropped unread (default 240)")
 
 
 def link_config(args: argparse.Namespace, host: str, stale_after: float, capture=None):
@@ -65,7 +67,7 @@ def link_config(args: argparse.Namespace, host: str, stale_after: float, capture
     return LinkConfig(host=host, port=args.port, stale_after=stale_after, second_phone=args.second_phone,
                       allow=tuple(args.allow), next_free_port=args.next_free_port, capture=capture,
                       reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover), web=args.web,
-                      web_port=args.web_port)
+                      web_port=args.web_port, max_frame_rate=args.max_frame_rate)
 
 
 def source_prefix(args: argparse.Namespace) -> str:

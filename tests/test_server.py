@@ -248,22 +248,55 @@ def test_config_errors_name_the_field_and_range():
         assert field in str(e.value) and "allowed" in str(e.value)
 
 
-def test_flood_is_latest_wins_and_memory_flat(link, make_phone):
+def test_a_flood_is_dropped_unread_memory_stays_flat_and_replay_decides_alike(make_link, make_phone, tmp_path):
+    """3000 frames as fast as a client can send: beyond max_frame_rate (240/s, 0.25 s of burst) they are
+    dropped before parsing and counted (over_rate); memory does not grow; the phone's next frame after
+    the flood is taken; the capture replays to exactly the samples the live link took."""
     import tracemalloc
 
+    from teledex_rt.link import read_trace
+
+    cap = tmp_path / "flood.jsonl"
+    link = make_link(capture=str(cap))
+    got = []
+    link.add_listener(type("L", (), {"on_sample": lambda self, s: got.append(s)})())
     phone = make_phone(link.port)
     phone.send(frame(0))
     assert link.wait_for_sample(0, 2)
     tracemalloc.start()
     before = tracemalloc.take_snapshot()
+    t0 = time.monotonic()
     for i in range(1, 3001):
         phone.send(frame(i))
-    s = link.wait_for_sample(2999, timeout=10)
+    spent = time.monotonic() - t0
+    assert wait_until(lambda: link.status().drops.get("over_rate", 0) + len(got) >= 3001)
     after = tracemalloc.take_snapshot()
     tracemalloc.stop()
-    assert s.seq == 3001 and s.position[0] == pytest.approx(3.0)
+    over = link.status().drops["over_rate"]
+    assert len(got) <= 1 + 60 + 240 * (spent + 0.5) and over == 3001 - len(got)  # the budget, no more
     grown = sum(d.size_diff for d in after.compare_to(before, "filename"))
     assert grown < 2_000_000  # 3000 frames did not pile up (~3 KB each would be 9 MB)
+    time.sleep(0.3)  # the budget refills
+    phone.send(frame(4000))
+    s = link.wait_for_sample(got[-1].seq, timeout=5)
+    assert s.position[0] == pytest.approx(4.0)
+    phone.close()
+    link.stop()
+    replayed = [x for x in read_trace(cap) if hasattr(x, "seq")]
+    assert [(x.seq, x.position[0]) for x in replayed] == [(x.seq, x.position[0]) for x in got]
+
+
+def test_the_apps_60_hz_with_wifi_bunching_loses_nothing(link, make_phone):
+    """The budget is for floods: 60 Hz frames that arrive 12 at a time after a Wi-Fi stall all go in."""
+    got = []
+    link.add_listener(type("L", (), {"on_sample": lambda self, s: got.append(s)})())
+    phone = make_phone(link.port)
+    for burst in range(10):
+        for i in range(12):
+            phone.send(frame(12 * burst + i))
+        time.sleep(0.2)
+    assert wait_until(lambda: len(got) == 120)
+    assert "over_rate" not in link.status().drops
 
 
 def test_a_text_frame_that_is_not_utf8_is_counted_as_a_drop(link, make_phone):

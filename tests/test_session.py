@@ -186,8 +186,8 @@ def test_snapshots_are_never_torn_across_threads(session, make_phone):
     threads = [threading.Thread(target=reader) for _ in range(2)]
     for t in threads:
         t.start()
-    for i in range(400):
-        phone.send(frame(i, world_landmarks=np.full((21, 3), i * 1e-3)))
+    # 200 Hz: within the link's frame budget (240/s), so every frame is taken and seq follows i
+    phone.play([frame(i, world_landmarks=np.full((21, 3), i * 1e-3)) for i in range(400)], rate=200)
     session.link.wait_for_sample(399, 5)
     stop.set()
     for t in threads:

@@ -73,6 +73,11 @@ class LinkConfig:
         web: Also serve the browser client (any phone; see :mod:`teledex_rt.link.web`): HTTPS and WSS
             on ``web_port``, paired by a one-time token. The app's plain port keeps working.
         web_port: TCP port of the browser client, 0..65535 (0: any free port). Default 8889.
+        max_frame_rate: The controlling phone's frames taken per second [Hz], in [30, 2000]. Default 240
+            (the app sends 60, a 120 Hz WebXR phone 120). A token bucket holding 0.25 s of it (at least 8
+            frames) lets Wi-Fi bunching through; frames beyond it are dropped before they are parsed
+            (counted as ``over_rate``, written to the capture as ``{"t", "skipped": "over_rate"}``), so a
+            flooding client costs the control loop almost nothing.
     """
 
     host: str = "0.0.0.0"
@@ -91,6 +96,7 @@ class LinkConfig:
     limits: WireLimits = field(default_factory=WireLimits)
     web: bool = False
     web_port: int = 8889
+    max_frame_rate: float = 240.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.port, int) or isinstance(self.port, bool) or not 0 <= self.port <= 65535:
@@ -98,6 +104,7 @@ class LinkConfig:
         if not isinstance(self.host, str):
             raise ConfigError("link.host", self.host, "an IP address or host name")
         _check_range("link.stale_after", self.stale_after, 0.01, 10.0)
+        _check_range("link.max_frame_rate", self.max_frame_rate, 30.0, 2000.0)
         _check_range("link.ping_interval", self.ping_interval, 0.5, 60.0)
         _check_range("link.ping_timeout", self.ping_timeout, 0.5, 60.0)
         _check_range("link.reconnect_grace", self.reconnect_grace, 0.0, 600.0)
@@ -212,6 +219,27 @@ class LinkListener:
         """The stream is current again after being stale."""
 
 
+class FrameBudget:
+    """A token bucket of frames per connection: ``rate`` [frames/s], holding ``max(8, rate / 4)``
+    (0.25 s). Full at each new connection. Link thread only."""
+
+    def __init__(self, rate: float):
+        self.rate, self.depth = float(rate), max(8.0, rate / 4.0)
+        self._conn, self._tokens, self._t = None, self.depth, 0.0
+
+    def take(self, t: float, conn: int) -> bool:
+        """True when the frame arriving at ``t`` [s] on ``conn`` is within the budget (and spends it)."""
+        if conn != self._conn:
+            self._conn, self._tokens, self._t = conn, self.depth, t
+        tokens = min(self.depth, self._tokens + (t - self._t) * self.rate)
+        self._t = t
+        if tokens >= 1.0:
+            self._tokens = tokens - 1.0
+            return True
+        self._tokens = tokens
+        return False
+
+
 class LinkServer:
     """The hardened TeleDex WebSocket server. See the module docstring for threading."""
 
@@ -220,6 +248,7 @@ class LinkServer:
         self._clock = clock
         self._t0 = clock()
         self._parser = FrameParser(self.config.limits)
+        self._budget = FrameBudget(self.config.max_frame_rate)
         self.drops = DropCounter()
         self._listeners: list[LinkListener] = []
         self._lock = threading.Lock()
@@ -720,6 +749,15 @@ class LinkServer:
 
     def _on_frame(self, message: str | bytes, conn: int, peer: str) -> None:
         t = self.now()
+        if not self._budget.take(t, conn):  # a flood: dropped before any parsing, counted, noted in the capture
+            with self._lock:
+                self._received += 1
+            self.drops.count(DropReason.OVER_RATE, f"over {self.config.max_frame_rate:g} frames/s", peer)
+            for tap in self._tapped():
+                skipped = getattr(tap, "skipped", None)
+                if skipped is not None:
+                    skipped(t, DropReason.OVER_RATE.value)
+            return
         out = self._parser.parse(message, t, conn, peer)
         for tap in self._tapped():
             tap.frame(t, message, out.message)

@@ -7,6 +7,8 @@ since the link started:
 - ``{"t": 1.234, "raw": "...", "truncated": false}`` a frame that was not strict
   JSON (or held a number beyond float64), kept as text, cut at 4096 characters;
 - ``{"t": 1.234, "binary": 17}`` a binary frame of 17 bytes (contents not kept);
+- ``{"t": 1.234, "skipped": "over_rate"}`` a frame the link dropped unread (beyond its
+  ``max_frame_rate``: a flood);
 - ``{"t": 0.5, "event": "connect", "peer": "ip:port"}`` and
   ``{"t": 9.8, "event": "disconnect", "peer": "ip:port", "code": 1000}``.
 
@@ -86,6 +88,10 @@ class TraceWriter:
             except (ValueError, RecursionError):  # holds inf (e.g. 1e400), or nests too deep: keep the text
                 pass
         self._write({"t": t, "raw": text[:RAW_KEEP], "truncated": len(text) > RAW_KEEP})
+
+    def skipped(self, t: float, reason: str) -> None:
+        """Record a frame the link dropped unread (``reason``: ``over_rate``)."""
+        self._write({"t": t, "skipped": reason})
 
     def event(self, t: float, kind: str, peer: str, code: int | None = None) -> None:
         obj: dict = {"t": t, "event": kind, "peer": peer}
@@ -175,8 +181,8 @@ class TraceReader:
                     break
                 raise TraceError(f"{self.path}:{i}: {exc}") from None
             obj["t"] = t_prev = checked_time(self.path, i, obj["t"], t_prev)
-            if not any(k in obj for k in ("event", "msg", "raw", "binary")):
-                raise TraceError(f"{self.path}:{i}: a trace line needs one of msg, raw, binary, event")
+            if not any(k in obj for k in ("event", "msg", "raw", "binary", "skipped")):
+                raise TraceError(f"{self.path}:{i}: a trace line needs one of msg, raw, binary, skipped, event")
             objs.append(obj)
         for item in line_items(objs, self.limits, self.drops):
             if item is None or (isinstance(item, LinkEvent) and not self.events):
@@ -212,6 +218,9 @@ class LineReader:
             code = obj.get("code")
             return LinkEvent(t, kind, str(obj.get("peer", self.peer)), self.conn,
                              code if isinstance(code, int) and not isinstance(code, bool) else None)
+        if "skipped" in obj:  # dropped unread by the live link (a flood): nothing parsed, nothing changes
+            self.drops.count(DropReason.OVER_RATE)
+            return None
         if "msg" in obj:
             out = self.parser.parse_message(obj["msg"], t, self.conn, self.peer)
         elif "raw" in obj and not obj.get("truncated"):

@@ -51,6 +51,7 @@ class DropReason(str, enum.Enum):
     POSITION_RANGE = "position_range"  #: "position" beyond WireLimits.max_radius
     BAD_LANDMARKS = "bad_landmarks"  #: hand part dropped, pose kept
     OVERSIZE = "oversize"  #: frame over WireLimits.max_frame_bytes; connection closed (1009)
+    OVER_RATE = "over_rate"  #: beyond the link's max_frame_rate: dropped before parsing
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,8 @@ Key space, under a prefix per robot (``teledex/<robot>``, e.g. ``teledex/arm1``)
 - ``<prefix>/phone``: the phone server's stream, frames and connection events in arrival order, each a
   trace line (README "Trace format": ``{"t", "msg"}`` or ``{"t", "event", "peer", "code"}``) plus
   ``"v": 1`` (this encoding's version), ``"src"`` (the publishing server's random id) and ``"seq"``
-  (its sequence number). ``t`` is the server's link clock [s].
+  (its sequence number). ``t`` is the server's link clock [s]. A flood's frames that the link dropped
+  unread (``over_rate``) are counted at the server and not published.
 - ``<prefix>/clock``: a queryable answering ``{"v": 1, "src", "t": <the server's link clock now>}``.
 - ``<prefix>/haptics``: ``{"v": 1, "duration", "intensity", "sharpness"}`` from a controller to the phone
   server, which checks the ranges and asks the phone to vibrate.

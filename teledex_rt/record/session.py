@@ -131,15 +131,28 @@ class RecordingFeed(LinkFeed):
         obj = frame_line(t, text, message)
         self._pending.append((t, _text(obj)))
         self._pending_frames += 1
-        if self._pending_frames > MAX_PENDING_FRAMES:  # the oldest frame line goes (events stay)
-            for k, (_, line) in enumerate(self._pending):
-                if not line.split(",", 1)[1].startswith('"event"'):  # {"t":..,"event": : an event's line
-                    del self._pending[k]
-                    break
-            self._pending_frames -= 1
-            self.omitted += 1
+        if self._pending_frames > MAX_PENDING_FRAMES:
+            self._prune()
         if self._writer is not None:
             self._writer.frame(t, text, message)
+
+    def _prune(self) -> None:
+        """The oldest frame line goes (events stay)."""
+        for k, (_, line) in enumerate(self._pending):
+            if not line.split(",", 1)[1].startswith('"event"'):  # {"t":..,"event": : an event's line
+                del self._pending[k]
+                break
+        self._pending_frames -= 1
+        self.omitted += 1
+
+    def skipped(self, t: float, reason: str) -> None:
+        """A frame the link dropped unread (a flood): its line, as the capture writes it."""
+        self._pending.append((t, _text({"t": t, "skipped": reason})))
+        self._pending_frames += 1
+        if self._pending_frames > MAX_PENDING_FRAMES:
+            self._prune()
+        if self._writer is not None:
+            self._writer.skipped(t, reason)
 
     def event(self, t: float, kind: str, peer: str, code: int | None = None) -> None:
         self._pending.append((t, _text(event_line(t, kind, peer, code))))
