@@ -15,6 +15,7 @@
     teledex-rt run --robot fr3 --driver franka --host ROBOT [--trace T] [--out TICKS.jsonl] [--dry-run]
                                                                      phone (or a trace, real time) -> a real arm
     teledex-rt calibrate --driver so101 --port /dev/ttyACM0 --out CAL.json   an SO-101's LeRobot calibration
+    teledex-rt robot check MODEL | robot new MODEL --out MY.toml    your own robot: check it, write its controller
 """
 
 from __future__ import annotations
@@ -462,7 +463,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_hardware_parser(sub)
 
+    from .onboard import add_robot_parser
     from .run import add_calibrate_parser, add_run_parser
+
+    add_robot_parser(sub)
 
     add_run_parser(sub)
     add_calibrate_parser(sub)

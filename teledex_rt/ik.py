@@ -97,7 +97,7 @@ class KinematicModel:
                 raise ConfigError("model.joints", jn, f"a joint of {path}: {', '.join(names)}")
             j = model.joints[model.getJointId(jn)]
             if j.nq != 1 or j.nv != 1:
-                raise ConfigError("model.joints", jn, "a revolute or prismatic joint (1 DoF; continuous joints are not supported)")
+                raise ConfigError("model.joints", jn, "a revolute, continuous or prismatic joint (1 DoF)")
         q0 = pin.neutral(model)
         for jn, val in spec.locked.items():
             if jn not in names:

@@ -169,6 +169,43 @@ def load_pinocchio(path: str):
     try:
         if path.endswith((".xml", ".mjcf")):
             return pin.buildModelFromMJCF(path)
-        return pin.buildModelFromUrdf(path)
+        text = continuous_as_revolute(path)
+        return pin.buildModelFromXML(text) if text is not None else pin.buildModelFromUrdf(path)
+    except ModelError:
+        raise
     except Exception as exc:  # noqa: BLE001 - pinocchio raises plain RuntimeError/ValueError
         raise ModelError(f"Pinocchio cannot load {path}: {exc}") from exc
+
+
+#: the range given to a continuous joint whose URDF states none [rad]: two turns each way
+CONTINUOUS_RANGE = 2 * 3.141592653589793
+
+
+def continuous_as_revolute(path: str) -> str | None:
+    """The URDF's text with every ``continuous`` joint made ``revolute`` (None: it has none).
+
+    Pinocchio models a continuous joint by (cos, sin), two coordinates for one velocity; the IK
+    controls angles. The joint keeps its URDF ``<limit lower upper>`` where it states them (the
+    Kinova Jaco2 states +-2 pi), else gets +-:data:`CONTINUOUS_RANGE`; ``[limits] lower/upper`` of the
+    controller narrow it. Its ``velocity`` and ``effort`` stay as the URDF has them.
+    """
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    if 'type="continuous"' not in text and "type='continuous'" not in text:
+        return None
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise ModelError(f"{path} is not a readable URDF ({exc})") from None
+    for j in root.iter("joint"):
+        if j.get("type") != "continuous":
+            continue
+        j.set("type", "revolute")
+        lim = j.find("limit")
+        if lim is None:
+            lim = ET.SubElement(j, "limit", effort="0", velocity="0")
+        if lim.get("lower") is None or lim.get("upper") is None or \
+                float(lim.get("lower")) >= float(lim.get("upper")):
+            lim.set("lower", repr(-CONTINUOUS_RANGE))
+            lim.set("upper", repr(CONTINUOUS_RANGE))
+    return ET.tostring(root, encoding="unicode")

@@ -1,0 +1,89 @@
+"""Your own robot in ten minutes: `robot new` writes a controller that runs for robots with no shipped
+config (one with continuous joints), and `robot check` names a model's problems."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from teledex_rt.config import ControllerConfig
+from teledex_rt.link.phone import app_frame
+from teledex_rt.link.synth import write_trace
+from teledex_rt.pipeline import Pipeline
+
+CLI = [sys.executable, "-m", "teledex_rt.cli"]
+ENV = dict(os.environ, MUJOCO_GL="egl")
+
+
+def run(*args, **kw):
+    return subprocess.run(CLI + list(args), capture_output=True, text=True, timeout=300, env=ENV, **kw)
+
+
+@pytest.mark.parametrize("model", ["erd:kinova_description/robots/kinova.urdf",  # 3 continuous joints
+                                   "erd:ur_description/urdf/ur5_robot.urdf"])
+def test_robot_new_writes_a_controller_that_follows_the_phone_within_its_limits(model, tmp_path):
+    out = tmp_path / "mine.toml"
+    r = run("robot", "new", model, "--out", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "MuJoCo loads it and holds home" in r.stdout
+    cfg = ControllerConfig.load(out)
+    pipe = Pipeline(cfg)
+    lo, hi = pipe.model.lower, pipe.model.upper
+    trace, ticks = tmp_path / "t.jsonl", tmp_path / "ticks.jsonl"
+    R = np.eye(3)
+    frames = [(k / 60, app_frame(R, [0, 0.03 * min(1.0, max(0, k - 30) / 60), 0], button=k >= 15)) for k in range(330)]
+    write_trace(frames, trace)
+    r = run("replay", str(trace), "--robot", str(out), "--out", str(ticks))
+    assert r.returncode == 0, r.stdout + r.stderr
+    rows = [json.loads(x) for x in ticks.read_text().splitlines()]
+    q = np.array([x["q"] for x in rows])
+    assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9)  # every tick inside the limits
+    ee = np.array([x["ee_pos"] for x in rows])
+    w = cfg.workspace
+    assert np.all(ee >= np.asarray(w.min) - 1e-3) and np.all(ee <= np.asarray(w.max) + 1e-3)
+    k = [x["status"] for x in rows].index("tracking")
+    up = ee[-1] - ee[k]
+    assert abs(up[2] - 0.03) < 0.004 and np.linalg.norm(up[:2]) < 0.004, up  # phone up 3 cm -> EE up 3 cm
+    assert not (tmp_path / "mine.toml.tmp").exists()
+    r = run("robot", "new", model, "--out", str(out))  # never over an existing file
+    assert r.returncode == 2 and "never overwritten" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+URDF = """<robot name="toy">
+  <link name="base"><visual><geometry><box size="0.1 0.1 0.1"/></geometry></visual>
+    <collision><geometry><box size="0.1 0.1 0.1"/></geometry></collision>
+    <inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="l1"><collision><origin xyz="0.2 0 -0.1"/><geometry><box size="0.1 0.1 0.1"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.15"/><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="l2"><inertial><origin xyz="0.15 0 0"/><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="l3"><inertial><origin xyz="0.15 0 0"/><mass value="0.5"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="tool"/>
+  <joint name="yaw" type="continuous"><parent link="base"/><child link="l1"/><origin xyz="0 0 0.1"/><axis xyz="0 0 1"/></joint>
+  <joint name="shoulder" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0 0 0.3"/><axis xyz="0 1 0"/>
+    <limit lower="-1.5" upper="1.5" effort="50" velocity="0"/></joint>
+  <joint name="elbow" type="revolute"><parent link="l2"/><child link="l3"/><origin xyz="0.3 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-2.5" upper="2.5" effort="50" velocity="2"/><mimic joint="ghost"/></joint>
+  <joint name="tip" type="fixed"><parent link="l3"/><child link="tool"/><origin xyz="0.3 0 0"/></joint>
+</robot>
+"""
+
+
+def test_robot_check_names_the_models_problems(tmp_path):
+    path = tmp_path / "toy.urdf"
+    path.write_text(URDF)
+    r = run("robot", "check", str(path))
+    out = r.stdout
+    assert "3 controlled joints from base to tool" in out, out + r.stderr
+    assert "joint yaw is continuous: taken as revolute within +-2 pi (it states no range)" in out
+    assert "joint yaw has no velocity limit in the model" in out and "joint shoulder has no velocity limit" in out
+    assert "elbow mimics 'ghost', which the URDF does not have" in out
+    assert "MuJoCo contacts at home: l1-world" in out  # a box of l1 sits in the floor
+    assert "EE frame: tool" in out
+    assert r.returncode == 0  # warnings only: the proposed controller runs
+    r = run("robot", "check", str(path), "--ee", "nosuch")
+    assert r.returncode == 2 and "--ee = 'nosuch'" in r.stderr and "a link or frame of the model" in r.stderr
