@@ -55,6 +55,7 @@ class DemoSummary:
     stale_spans: list = field(default_factory=list)
     max_step: float = 0.0
     track_err: float = 0.0
+    track_err_median: float = 0.0
     wall: float = 0.0
     files: list = field(default_factory=list)
 
@@ -68,8 +69,10 @@ class DemoSummary:
             "teledex-rt demo: bundled phone stream -> loopback WebSocket -> Session -> MuJoCo mocap body",
             f"  frames sent {self.sent}, taken {self.accepted}, dropped {self.drops or 'none'}",
             f"  stale spans flagged (stream gaps > stale_after): {spans}",
-            f"  body vs phone: max |error| {self.track_err * 1e3:.2f} mm, largest step between 10 ms samples "
-            f"{self.max_step * 1e3:.1f} mm",
+            f"  body vs phone (sampled every 10 ms): median |error| {self.track_err_median * 1e3:.2f} mm, max "
+            f"{self.track_err * 1e3:.2f} mm (the body is stepped just before the phone is read: up to one frame "
+            f"apart); largest step {self.max_step * 1e3:.1f} mm (the stream's 0.27 m relocalisation jump, which the "
+            "`teledex` API follows raw, as the original does; the arm pipeline gates it)",
             f"  wall time {self.wall:.1f} s",
         ]
         lines += [f"  wrote {f}" for f in self.files]
@@ -148,7 +151,8 @@ def run_link_demo(out_dir: str = "demo-out", speed: float = 1.0, render: bool = 
     summary.stale_spans = spans
     live = ~stale
     if live.any():
-        summary.track_err = float(np.abs(body[live] - phone[live]).max())
+        e = np.linalg.norm(body[live] - phone[live], axis=1)
+        summary.track_err, summary.track_err_median = float(e.max()), float(np.median(e))
     if len(body) > 1:
         summary.max_step = float(np.linalg.norm(np.diff(body, axis=0), axis=1).max())
     summary.files.append(_plot(os.path.join(out_dir, "demo_link.png"), t, body, phone, stale))
@@ -321,7 +325,17 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
         from .video import SceneVideo
 
         movie = SceneVideo(video, sim)
+    from .link.wire import Sample
+
+    samples = [x for x in items if isinstance(x, Sample)]
+    phone = []  # (t, position, rotation): each raw phone sample mapped into the base frame, while tracking
+    j = 0
     for tick in replay(items, pipe, robot=sim):
+        while j < len(samples) and samples[j].t <= tick.t:  # the samples fed before this tick
+            if tick.status == Status.TRACKING and pipe.mapping.anchor is not None:
+                p_m, R_m = pipe.mapping.target(samples[j].position, samples[j].rotation)
+                phone.append((samples[j].t, p_m, R_m))
+            j += 1
         digest.update(json.dumps(tick.to_json(), separators=(",", ":")).encode())
         if tick.target_pos is not None:
             sim.set_target(tick.target_pos, tick.ee_quat)
@@ -329,7 +343,7 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
             movie.tick(tick.t)
         meas = sim.read_state().q[: len(tick.q)]
         rows.append((tick.t, tick.ee_pos, tick.target_pos, tick.status, tick.q, meas, tick.timings.total,
-                     tick.hand_q))
+                     tick.hand_q, tick.ee_quat))
         if render and frame is None and tick.t >= t_render and tick.status == Status.TRACKING:
             frame = sim.render(width=640, height=480)
     if movie is not None:
@@ -366,7 +380,7 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
             "retarget_us": (float(np.median(hand_times) * 1e6), float(np.percentile(hand_times, 99) * 1e6))
             if hand_times else (0.0, 0.0),
         }
-    s.files.append(_plot_arm(os.path.join(out_dir, "demo_arm.png"), rows, robot, s.lag_ms))
+    s.files.append(_plot_arm(os.path.join(out_dir, "demo_arm.png"), rows, robot, s.lag_ms, phone, ws))
     if frame is not None:
         from PIL import Image
 
@@ -377,36 +391,97 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
     return s
 
 
-def _plot_arm(path: str, rows: list, robot: str, lag_ms: float = math.nan) -> str:
+def _plot_arm(path: str, rows: list, robot: str, lag_ms: float = math.nan, phone: list = (), workspace=None) -> str:
+    """Position (x, y, z), orientation and error panels (and the fingers in dexterous mode): the raw phone
+    path mapped into the base frame (dots: what the operator did, tremor, noise and the relocalisation jump
+    included), the reference the IK tracked, the EE; the workspace walls near the path; hold and idle."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import pinocchio as pin
 
     t = np.array([r[0] for r in rows])
     ee = np.array([r[1] for r in rows])
     ref = np.array([r[2] if r[2] is not None else np.full(3, np.nan) for r in rows])
     status = [r[3].value for r in rows]
+    tracking = np.array([s == "tracking" for s in status])
     hand = rows[0][7] is not None
-    fig, axes = plt.subplots(4 if hand else 3, 1, figsize=(9, 8.5 if hand else 6.5), sharex=True)
-    if hand:
-        hq = np.array([r[7] for r in rows])
-        for j, name in ((1, "index flex"), (5, "middle flex"), (13, "thumb")):
-            axes[3].plot(t, hq[:, j], lw=1.0, label=f"joint {j} ({name})")
-        axes[3].set_ylabel("finger [rad]")
-        axes[3].grid(alpha=0.3)
-        axes[3].legend(loc="upper right", fontsize=7, ncol=3)
-    for k, ax in enumerate(axes[:3]):
-        ax.plot(t, ref[:, k], color="C1", lw=2.5, alpha=0.6, label="reference (filter + mapping + ruckig)")
-        ax.plot(t, ee[:, k], color="C0", lw=1.0, label="EE (IK command)")
+    n_ax = 5 + hand
+    fig, axes = plt.subplots(n_ax, 1, figsize=(9, 2.0 * n_ax + 0.5), sharex=True,
+                             gridspec_kw={"height_ratios": [1.3, 1.3, 1.3, 1.0, 0.9] + [1.0] * hand})
+    pt = np.array([x[0] for x in phone]) if len(phone) else np.zeros(0)
+    pp = np.array([x[1] for x in phone]) if len(phone) else np.zeros((0, 3))
+
+    def spans(ax):
         ymin, ymax = ax.get_ylim()
         for name, color in (("hold", "C3"), ("idle", "0.5")):
             ax.fill_between(t, ymin, ymax, where=[s == name for s in status], color=color, alpha=0.15, lw=0,
                             label=name)
         ax.set_ylim(ymin, ymax)
-        ax.set_ylabel(f"{'xyz'[k]} [m]")
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=7, ncol=4)
+
+    for k, ax in enumerate(axes[:3]):
+        ax.plot(pt, pp[:, k], ".", color="0.35", ms=1.6, label="phone, mapped (raw samples)")
+        ax.plot(t, ref[:, k], color="C1", lw=2.5, alpha=0.6, label="reference (filter + mapping + ruckig)")
+        ax.plot(t, ee[:, k], color="C0", lw=1.0, label="EE (IK command)")
+        lo, hi = ax.get_ylim()
+        if workspace is not None:
+            for wall, name in ((workspace.min[k], "min"), (workspace.max[k], "max")):
+                if lo - 0.3 * (hi - lo) <= wall <= hi + 0.3 * (hi - lo):  # a wall near the path: drawn
+                    ax.axhline(wall, color="k", ls="--", lw=0.9, label="workspace wall")
+        spans(ax)
+        ax.set_ylabel(f"{'xyz'[k]} [m]")
+    # orientation: rotation from the EE's at the first tracking tick, base frame (rotation vector) [deg]
+    k0 = int(np.argmax(tracking)) if tracking.any() else 0
+    R0 = pin.Quaternion(*rows[k0][8]).toRotationMatrix() if len(rows[k0]) > 8 else np.eye(3)
+
+    def rv(R):
+        return np.degrees(pin.log3(R @ R0.T))
+
+    ee_rv = np.array([rv(pin.Quaternion(*r[8]).toRotationMatrix()) for r in rows])
+    ax = axes[3]
+    if len(phone):
+        ph_rv = np.array([rv(x[2]) for x in phone])
+        for c in range(3):
+            ax.plot(pt, ph_rv[:, c], ".", color=f"C{c + 2}", ms=1.2, alpha=0.5)
+    for c in range(3):
+        ax.plot(t, np.where(tracking | (np.arange(len(t)) >= k0), ee_rv[:, c], np.nan), color=f"C{c + 2}", lw=1.0,
+                label=f"EE {'xyz'[c]}")
+    spans(ax)
+    ax.set_ylabel("rotation [deg]")
+    ax.legend(loc="upper right", fontsize=7, ncol=6, title="EE (lines) and phone (dots), from the EE at engagement",
+              title_fontsize=7)
+    # errors while tracking
+    ax = axes[4]
+    err_ref = np.where(tracking, np.linalg.norm(ee - ref, axis=1), np.nan) * 1e3
+    ax.plot(t, err_ref, color="C0", lw=0.9, label="|EE - reference| (the IK's tracking)")
+    if len(phone):
+        ee_at = np.array([np.interp(pt, t, ee[:, c]) for c in range(3)]).T
+        e_ph = np.linalg.norm(ee_at - pp, axis=1) * 1e3
+        ax.plot(pt, e_ph, ".", color="0.35", ms=1.6, label="|EE - phone| (tremor and noise removed, lag)")
+        big = e_ph > 50.0
+        if big.any():
+            ax.plot(pt[big], e_ph[big], "x", color="C3", ms=6, label="phone samples gated (a jump: not followed)")
+    ax.set_yscale("log")
+    ax.set_ylim(1e-2, 500)
+    spans(ax)
+    ax.set_ylabel("error [mm]")
+    ax.legend(loc="upper right", fontsize=7, ncol=2)
+    if hand:
+        hq = np.array([r[7] for r in rows])
+        for j, name in ((1, "index flex"), (5, "middle flex"), (13, "thumb")):
+            axes[5].plot(t, hq[:, j], lw=1.0, label=f"joint {j} ({name})")
+        axes[5].set_ylabel("finger [rad]")
+        axes[5].grid(alpha=0.3)
+        axes[5].legend(loc="upper right", fontsize=7, ncol=3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    for ax in axes[1:3]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    axes[0].legend(handles, labels, loc="upper right", fontsize=7, ncol=3)
     lag = "" if not math.isfinite(lag_ms) else f"; added lag vs the phone {lag_ms:.1f} ms"
     axes[0].set_title(f"teledex-rt demo: bundled phone stream -> {robot} (base frame{lag})")
     axes[-1].set_xlabel("trace time [s]")
