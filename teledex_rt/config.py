@@ -274,6 +274,9 @@ class SimSpec:
     kp: np.ndarray  #: position gain per joint [N m/rad]
     kv: np.ndarray  #: velocity gain per joint [N m s/rad]
     armature: np.ndarray  #: rotor inertia added per joint [kg m^2]
+    #: the floor's height in the base frame [m]; None: z = 0, or under the robot where a part of it is
+    #: lower at home (a humanoid whose root is the pelvis: its legs would stand in the floor)
+    floor_height: float | None = None
 
 
 OPERATOR_INPUTS = ("button", "toggle", "button_secondary")
@@ -440,6 +443,7 @@ class ControllerConfig:
             kp=t.vector("kp", 2000.0, n, 1e-3, 1e6, "N m/rad"),
             kv=t.vector("kv", 100.0, n, 0.0, 1e5, "N m s/rad"),
             armature=t.vector("armature", 0.1, n, 0.0, 100.0, "kg m^2"),
+            floor_height=t.number("floor_height", 0.0, -10.0, 10.0, "m") if "floor_height" in t.data else None,
         )
         t.finish()
 

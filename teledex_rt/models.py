@@ -50,7 +50,7 @@ def robots_dir() -> str:
 def resolve_uri(uri: str, base_dir: str | None = None) -> str:
     """A ``package://pkg/rel`` URI, a ``file://`` URI or a path -> an absolute path."""
     if uri.startswith("package://"):
-        rest = uri[len("package://"):]
+        rest = uri[len("package://"):].lstrip("/")  # "package:///pkg/..." (Talos) is "package://pkg/..."
         return os.path.join(share_dir(), rest)
     if uri.startswith("file://"):
         uri = uri[len("file://"):]
@@ -86,7 +86,7 @@ def urdf_with_absolute_meshes(path: str) -> str:
     """The URDF's text with every ``package://`` mesh path made absolute."""
     with open(path, encoding="utf-8") as f:
         text = f.read()
-    return _PKG.sub(lambda m: f'filename="{os.path.join(share_dir(), m.group(1))}"', text)
+    return _PKG.sub(lambda m: f'filename="{os.path.join(share_dir(), m.group(1).lstrip("/"))}"', text)
 
 
 def check_model_path(field: str, value: object) -> str:

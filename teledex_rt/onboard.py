@@ -77,7 +77,8 @@ class ModelReport:
     speed: float  #: Cartesian speed deliverable at home in every direction [m/s]
     acceleration: float  #: [m/s^2]
     angular_speed: float  #: [rad/s]
-    gravity: np.ndarray  #: gravity torque at home per joint [N m or N]
+    gravity: np.ndarray  #: gravity torque at home plus dry friction, per joint [N m or N]
+    inertia: np.ndarray = None  #: joint-space inertia at home, the diagonal [kg m^2 or kg]
     findings: list[Finding] = field(default_factory=list)
 
     @property
@@ -346,17 +347,19 @@ def inspect_model(source: str, ee: str = "", base: str = "") -> ModelReport:
     else:
         findings.append(Finding("warning", "the workspace box could not be made fully reachable in 6 rounds: "
                                            "check [workspace] min/max"))
-    gravity = np.zeros(len(chain))
+    gravity, inertia = np.zeros(len(chain)), np.zeros(len(chain))
+    iv = [model.joints[j].idx_v for j in chain]
     try:
-        g = pin.computeGeneralizedGravity(model, ch.data, ch.q)
-        gravity = np.abs(g[[model.joints[j].idx_v for j in chain]])
+        # what a position servo holds still: gravity, plus the joint's dry friction (URDF <dynamics friction>)
+        gravity = np.abs(pin.computeGeneralizedGravity(model, ch.data, ch.q)[iv]) + np.abs(model.friction[iv])
+        inertia = np.diag(pin.crba(model, ch.data, ch.q))[iv].copy()
     except Exception as exc:  # noqa: BLE001 - a model without inertias: the default gains stay
         log.debug("gravity: %s", exc)
     return ModelReport(
         source=source, path=path, base_frame=model.frames[base_id].name, ee_frame=model.frames[ee_id].name,
         joints=jnames, kinds=kinds, lower=lo, upper=hi, velocity=vel, locked=locked, home=np.asarray(home, float),
         ee_home=ee_home, reach=reach, workspace_min=np.round(ee_home - neg, 3), workspace_max=np.round(ee_home + pos, 3),
-        speed=speed, acceleration=accel, angular_speed=ang, gravity=gravity, findings=findings)
+        speed=speed, acceleration=accel, angular_speed=ang, gravity=gravity, inertia=inertia, findings=findings)
 
 
 # ------------------------------------------------------------------------------------------ the file
@@ -369,9 +372,12 @@ def controller_text(r: ModelReport, name: str) -> str:
     vmax = round(float(np.clip(0.5 * r.speed, 0.02, 0.5)), 3)
     amax = round(float(np.clip(0.5 * r.acceleration, 0.1, 3.0)), 2)
     wmax = round(float(np.clip(0.5 * r.angular_speed, 0.1, 2.5)), 2)
-    kp = np.maximum(50.0, np.round(200.0 * r.gravity, -1))  # gravity sags the servo by < 5 mrad
+    # gravity sags a servo by < 5 mrad, and each joint has >= 8 Hz of bandwidth for its own inertia at home
+    inertia = r.inertia if r.inertia is not None else np.zeros(len(r.joints))
+    kp = np.round(np.maximum.reduce([np.full(len(r.joints), 50.0), 200.0 * r.gravity,
+                                     inertia * (2 * math.pi * 8.0) ** 2]), -1)
     arm = np.round(np.maximum(0.01, kp * 4e-5), 4)  # sqrt(kp / armature) * 2 ms stays < 0.35: stable
-    kv = np.round(4.0 * np.sqrt(kp * arm), 2)  # overdamped
+    kv = np.round(4.0 * np.sqrt(kp * (arm + inertia)), 2)  # damping ratio ~2: overdamped
     yaw = math.atan2(r.ee_home[1], r.ee_home[0]) - math.pi / 2  # the operator behind the robot, facing its reach
     six = len(r.joints) >= 6
     locked = "".join(f"{j} = {v:g}\n" for j, v in r.locked.items())
@@ -435,7 +441,7 @@ enable = "button"
 stale_after = 0.2            # [s]
 jump_hold = 0.5              # [s]
 
-[sim]                        # MuJoCo servos (teledex-rt sim/replay/demo), from the gravity torque at home
+[sim]                        # MuJoCo servos (teledex-rt sim/replay/demo), from the gravity torque and inertia at home
 kp = {_fmt(kp)}   # [N m/rad]
 kv = {_fmt(kv)}   # [N m s/rad]
 armature = {_fmt(arm)}   # [kg m^2]
@@ -475,6 +481,10 @@ def check_mujoco(config, findings: list[Finding]) -> None:
 
         m, d = robot.model, robot.data
         mujoco.mj_forward(m, d)
+        fid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        if fid >= 0 and m.geom_pos[fid][2] < 0.0:
+            findings.append(Finding("note", f"a part of the robot is {-m.geom_pos[fid][2]:.2f} m below its root at home "
+                                            "(a humanoid's legs): MuJoCo's floor is put under it ([sim] floor_height)"))
         pairs = set()
         for c in d.contact[:d.ncon]:
             b1, b2 = m.body(m.geom_bodyid[c.geom1]).name, m.body(m.geom_bodyid[c.geom2]).name

@@ -44,7 +44,8 @@ def sim_robot(config: ControllerConfig, control_dt: float, connect: bool = True,
         kv = np.concatenate([kv, np.full(m, h.kv)])
         arm = np.concatenate([arm, np.full(m, h.armature)])
     substeps = max(1, math.ceil(control_dt / 0.002 - 1e-9))  # physics step <= 2 ms, dividing the period
-    model = build_scene(path, joints, home, kp=kp, kv=kv, armature=arm, timestep=control_dt / substeps)
+    model = build_scene(path, joints, home, kp=kp, kv=kv, armature=arm, timestep=control_dt / substeps,
+                        floor_height=config.sim.floor_height)
     robot = MujocoRobot(model, joints, control_dt)
     if connect:
         robot.connect()

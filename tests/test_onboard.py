@@ -25,12 +25,14 @@ def run(*args, **kw):
 
 
 @pytest.mark.parametrize("model", ["erd:kinova_description/robots/kinova.urdf",  # 3 continuous joints
-                                   "erd:ur_description/urdf/ur5_robot.urdf"])
+                                   "erd:ur_description/urdf/ur5_robot.urdf",
+                                   # a humanoid's arm: its root is the pelvis, its legs would stand in the floor
+                                   "erd:talos_data/robots/talos_full_v2.urdf --ee arm_left_7_link"])
 def test_robot_new_writes_a_controller_that_follows_the_phone_within_its_limits(model, tmp_path):
     out = tmp_path / "mine.toml"
-    r = run("robot", "new", model, "--out", str(out))
+    r = run("robot", "new", *model.split(), "--out", str(out))
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "MuJoCo loads it and holds home" in r.stdout
+    assert "MuJoCo loads it and holds home" in r.stdout and "contacts at home" not in r.stdout, r.stdout
     cfg = ControllerConfig.load(out)
     pipe = Pipeline(cfg)
     lo, hi = pipe.model.lower, pipe.model.upper
@@ -50,7 +52,7 @@ def test_robot_new_writes_a_controller_that_follows_the_phone_within_its_limits(
     up = ee[-1] - ee[k]
     assert abs(up[2] - 0.03) < 0.004 and np.linalg.norm(up[:2]) < 0.004, up  # phone up 3 cm -> EE up 3 cm
     assert not (tmp_path / "mine.toml.tmp").exists()
-    r = run("robot", "new", model, "--out", str(out))  # never over an existing file
+    r = run("robot", "new", *model.split(), "--out", str(out))  # never over an existing file
     assert r.returncode == 2 and "never overwritten" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
@@ -82,8 +84,36 @@ def test_robot_check_names_the_models_problems(tmp_path):
     assert "joint yaw is continuous: taken as revolute within +-2 pi (it states no range)" in out
     assert "joint yaw has no velocity limit in the model" in out and "joint shoulder has no velocity limit" in out
     assert "elbow mimics 'ghost', which the URDF does not have" in out
-    assert "MuJoCo contacts at home: l1-world" in out  # a box of l1 sits in the floor
+    assert "robot is 0.06 m below its root at home" in out  # a box of l1 hangs under the root: the floor goes lower
     assert "EE frame: tool" in out
     assert r.returncode == 0  # warnings only: the proposed controller runs
     r = run("robot", "check", str(path), "--ee", "nosuch")
     assert r.returncode == 2 and "--ee = 'nosuch'" in r.stderr and "a link or frame of the model" in r.stderr
+
+
+MJCF = """<mujoco model="toy2">
+  <worldbody>
+    <body name="base"><geom type="box" size="0.05 0.05 0.05" pos="0 0 0.05"/>
+      <body name="l1" pos="0 0 0.1"><joint name="j1" type="hinge" axis="0 0 1" range="-3 3"/>
+        <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.03"/>
+        <body name="l2" pos="0 0 0.3"><joint name="j2" type="hinge" axis="0 1 0" range="-2 2"/>
+          <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03"/>
+          <body name="l3" pos="0.3 0 0"><joint name="j3" type="hinge" axis="0 1 0" range="-2.5 2.5"/>
+            <geom type="box" size="0.04 0.04 0.04" pos="-0.25 0 -0.22"/>
+            <body name="tool" pos="0.2 0 0"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_robot_check_reports_an_mjcfs_self_collisions_at_home(tmp_path):
+    """An MJCF keeps its own collision setup: a link's box inside another link at home is named."""
+    path = tmp_path / "toy2.xml"
+    path.write_text(MJCF)
+    r = run("robot", "check", str(path), "--ee", "tool")
+    line = next((x for x in r.stdout.splitlines() if "MuJoCo contacts at home" in x), "")
+    assert "l1-l3" in line, r.stdout + r.stderr  # l3's box sits in l1's capsule

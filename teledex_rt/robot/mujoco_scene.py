@@ -308,6 +308,7 @@ def build_scene(
     armature: float | Sequence[float] | None = None,
     self_collision: bool = False,
     timestep: float | None = None,
+    floor_height: float | None = None,
 ):
     """A compiled :class:`mujoco.MjModel`: the robot plus floor, lights, actuators, target marker,
     camera and ``home`` keyframe (see the module docstring).
@@ -321,7 +322,9 @@ def build_scene(
         kv: Velocity gain [N m s/rad or N s/m], one for all or one per joint
             (added to the model's own joint damping).
         marker: Add the ``target`` mocap body.
-        floor: Add the floor plane (at z = 0).
+        floor: Add the floor plane.
+        floor_height: Its height [m] (world = the model's root). None: z = 0, unless a part of the robot
+            is more than 2 cm lower at home (a humanoid's legs under a pelvis root): then 1 cm under it.
         cameras: Add the ``scene`` camera.
         armature: Reflected motor inertia to set on the commanded joints
             [kg m^2 or kg], one or one per joint; None keeps the model's. A stiff
@@ -500,7 +503,14 @@ def build_scene(
         # texuniform: one checker tile per metre / texrepeat; scale the tiles with the robot
         tile = max(0.1, round(radius, 1))
         mat.texrepeat = [1.0 / tile, 1.0 / tile]
-        wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[size, size, 0.05], material="teledex_floor")
+        z = floor_height
+        if z is None:
+            z = 0.0 if lo[2] > -0.02 else float(lo[2]) - 0.01
+            if z < 0.0:
+                log.info("the robot reaches %.3f m below its root at home: the floor is put under it, at z = %.3f m "
+                         "([sim] floor_height sets it)", -lo[2], z)
+        wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[size, size, 0.05], material="teledex_floor",
+                    pos=[0.0, 0.0, z])
     tip = _chain_tip(m0, int(m0.jnt_bodyid[jids[-1]]))
     tip_pos = d0.xpos[tip].copy()
     if marker:
