@@ -52,6 +52,18 @@ CASES = [
     (["replay", TRACE, "--out", "v2.jsonl", "--no-sim", "--video", "v.mp4"], "--no-sim"),
     (["run", "--driver", "sim", "--robot", "xarm7", "--source", "zenoh:"], "--source"),
     (["run", "--driver", "sim", "--robot", "xarm7", "--source", "zenoh:a", "--trace", TRACE], "--trace"),
+    (["retarget", "binary.dat", "--hand", "allegro_right", "--out", "q.npy"], "not .npy: no NumPy header"),
+    (["record", "--source", "zenoh:lab/a", "--source", "link", "--out", "x.hdf5"], "--source = 'link'"),
+    (["record", "--source", "zenoh:lab/a", "--source", "zenoh:lab/b", "--robot", "xarm7", "--robot", "so100",
+      "--robot", "panda", "--out", "x.hdf5"], "one --robot for all, or one per --source (2)"),
+    (["record", "--source", "zenoh:lab/a", "--source", "zenoh:lab/a", "--out", "x.hdf5"], "a distinct name"),
+    (["record", "--source", "zenoh:lab/a", "--source", "zenoh:lab/train", "--out", "x.hdf5"], "robot name = 'train'"),
+    (["record", "--robot", "xarm7", "--robot", "so100", "--out", "x.hdf5"], "one --robot per --source"),
+    (["run", "--driver", "sim", "--robot", "xarm7", "--trace", TRACE, "--ros2", "bridge", "--ros2-namespace",
+      "my-arm"], "--ros2-namespace = 'my-arm'"),
+    (["run", "--driver", "sim", "--robot", "xarm7", "--trace", TRACE, "--ros2", "rmw", "--ros2-rate", "0"],
+     "--ros2-rate"),
+    (["recover", "missing.hdf5"], "FILE = 'missing.hdf5'"),
 ]
 
 

@@ -47,6 +47,10 @@ def add_retarget_parser(subparsers) -> argparse.ArgumentParser:
 def _load(path: str) -> np.ndarray:
     if not os.path.isfile(path):
         raise ConfigError("landmarks", path, "an existing .npy file")
+    with open(path, "rb") as f:
+        if f.read(6) != b"\x93NUMPY":  # numpy takes any other file for a pickle
+            raise ConfigError("landmarks", path, "a .npy array of (N, 21, 3) landmarks (this file is not .npy: no "
+                              "NumPy header)")
     try:
         a = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
