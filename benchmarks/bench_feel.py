@@ -125,6 +125,16 @@ def run(quick: bool = False) -> dict:
     stream = feel.feel_stream(spec)
     items, stop_items = _items(stream), _items(feel.stop_stream())
     ours = [measure(p, items, stop_items) for p in PRESETS]
+    # default as the moving target alone (prediction.feedforward = 1): what its feedforward trades
+    from teledex_rt.filter import FILTERS_DIR
+
+    with tempfile.TemporaryDirectory() as d:
+        alone = os.path.join(d, "default_feedforward_1.toml")
+        with open(alone, "w", encoding="utf-8") as f:
+            f.write((FILTERS_DIR / "default.toml").read_text().replace("\nfeedforward = 0.8", "\nfeedforward = 1.0"))
+        row = measure(alone, items, stop_items)
+    row["preset"] = "default, feedforward = 1"
+    ours.append(row)
     anchors = [a for a in (euro(stream, mc, b) for mc, b in EURO) if a is not None]
     rows = ["| pipeline | added lag [ms] | tremor cut [x] | orientation lag [ms] | orientation cut [x] | "
             "overshoot at a stop [mm] | rigid-fit residual [mm] |", "|---|---|---|---|---|---|---|"]
@@ -139,6 +149,8 @@ def run(quick: bool = False) -> dict:
         rows.append("| 1-euro anchor | not installed (`pip install -e .[bench]`) | | | | | |")
     head = {}
     for r in ours:
+        if r["preset"] not in PRESETS:
+            continue
         for k in ("lag_ms", "tremor_cut", "lag_rotation_ms", "overshoot_mm"):
             head[f"feel_{r['preset']}_{k}"] = r[k]
     return {"suite": "feel",

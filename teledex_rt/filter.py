@@ -229,6 +229,10 @@ class FilterConfig:
             estimated linear velocity is clamped to this norm.
         prediction_max_angular_velocity: ``prediction.max_angular_velocity`` [rad/s], in
             (0, 100]: the estimated angular velocity is clamped to this norm.
+        prediction_feedforward: ``prediction.feedforward`` [1], in [0, 1]: the fraction of the
+            estimate's velocities the arm's trajectory is given with each target. 1: the hand is
+            followed as a moving target (no systematic lag); 0: each target is approached to a stop
+            (more lag, and no overshoot when the hand stops dead).
     """
 
     position_measurement_noise: float = _f("position.measurement_noise", 0.0003, 1e-6, 0.1, "m")
@@ -249,6 +253,7 @@ class FilterConfig:
     prediction_max_angular_velocity: float = _f(
         "prediction.max_angular_velocity", 20.0, 0.0, 100.0, "rad/s", lo_open=True
     )
+    prediction_feedforward: float = _f("prediction.feedforward", 0.8, 0.0, 1.0, "")
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -278,8 +278,9 @@ class Pipeline:
             return
         h = TARGET_STEP
         (p0, R0), (p2, R2) = mapped(lead - h), mapped(lead + h)
-        v = (p2 - p0) * (0.5 / h)
-        w = (pin.log3(R.T.dot(R2)) - pin.log3(R.T.dot(R0))) * (0.5 / h)  # body frame of R
+        ff = self.filter_config.prediction_feedforward
+        v = (p2 - p0) * (0.5 / h * ff)
+        w = (pin.log3(R.T.dot(R2)) - pin.log3(R.T.dot(R0))) * (0.5 / h * ff)  # body frame of R
         self.trajectory.set_target(p, R, v, w)
 
     # ------------------------------------------------------------------ inputs

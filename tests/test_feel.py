@@ -136,20 +136,26 @@ def feel_items(tmp_path_factory):
     return list(read_trace(path, events=True))
 
 
-def test_the_arm_follows_the_phone_closely_and_cuts_its_tremor(feel_items):
-    """Through the whole default pipeline (filter, mapping, ruckig, IK) against the phone's own path."""
+# what issue 13 asks of each preset: lag bound [ms] (position and orientation), tremor power cut [x]
+PRESET_FEEL = {"reactive": (10.0, 3.0), "default": (25.0, 3.0), "smooth": (None, 10.0)}
+
+
+@pytest.mark.parametrize("preset", sorted(PRESET_FEEL))
+def test_the_arm_follows_the_phone_closely_and_cuts_its_tremor(feel_items, preset):
+    """Through the whole pipeline (filter, mapping, ruckig, IK) against the phone's own path: each preset
+    within its lag bound and tremor cut, and no more than 2 mm past a hand that stops dead."""
     import sys
 
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
     import bench_feel
 
     stop = bench_feel._items(feel.stop_stream())
-    r = bench_feel.measure("default", feel_items, stop)
-    # stop-at-every-target trailed the phone by ~80 ms here; a moving target is followed within 25 ms
-    # either way (the constant-acceleration extrapolation runs slightly ahead)
-    assert abs(r["lag_ms"]) < 25.0 and abs(r["lag_rotation_ms"]) < 25.0
-    assert r["tremor_cut"] > 3.0 and r["tremor_cut_rotation"] > 3.0
-    assert r["overshoot_mm"] < 2.0
+    r = bench_feel.measure(preset, feel_items, stop)
+    lag, cut = PRESET_FEEL[preset]
+    if lag is not None:  # stop-at-every-target trailed the phone by ~80 ms here
+        assert abs(r["lag_ms"]) < lag and abs(r["lag_rotation_ms"]) < lag, r
+    assert r["tremor_cut"] > cut and r["tremor_cut_rotation"] > cut, r
+    assert r["overshoot_mm"] < 2.0, r
     assert r["trajectory_errors"] == 0 and r["ik_fallbacks"] == 0
 
 
