@@ -237,8 +237,22 @@ class Objective:
     c: np.ndarray
 
 
+def _nonnegative(name: str, value):
+    """``value`` (a number or an array) when finite and >= 0, else a ConfigError naming ``name``."""
+    a = np.asarray(value, dtype=float)
+    if not (np.all(np.isfinite(a)) and np.all(a >= 0.0)):
+        from .errors import ConfigError
+
+        raise ConfigError(name, value, "finite numbers >= 0")
+    return value
+
+
 class Task(abc.ABC):
-    """A least-squares objective (J dq - e)^T W (J dq - e), W = diag(weight)."""
+    """A least-squares objective (J dq - e)^T W (J dq - e), W = diag(weight).
+
+    A task added to :attr:`DiffIK.tasks` takes part in every step (``ik.tasks = (*ik.tasks, task)``):
+    the frame and posture tasks are assembled by the compiled kernel, any other through its own
+    :meth:`compute_qp_objective`, added to the same QP."""
 
     weight: np.ndarray
 
@@ -267,7 +281,7 @@ class FrameTask(Task):
 
     def __init__(self, position_weight: float, orientation_weight: float, gain: float):
         self.weight = np.array([position_weight] * 3 + [orientation_weight] * 3)
-        self.gain = gain
+        self.gain = _nonnegative("FrameTask.gain", gain)
         self.set_target(np.zeros(3), np.eye(3))
 
     def set_target(self, position: np.ndarray, rotation: np.ndarray, twist: np.ndarray | None = None) -> None:
@@ -314,7 +328,7 @@ class FrameTask(Task):
 
     @weight.setter
     def weight(self, value) -> None:
-        self._weight = _readonly(np.array(value, dtype=float).reshape(6))
+        self._weight = _readonly(_nonnegative("FrameTask.weight", np.array(value, dtype=float).reshape(6)))
         self._wcol = self._weight[:, None]
 
     def compute_qp_objective(self, configuration: Configuration) -> Objective:
@@ -335,7 +349,7 @@ class PostureTask(Task):
         self._n = len(home)
         self.home = home
         self._eye = _readonly(np.eye(self._n))
-        self._gain = gain
+        self._gain = float(_nonnegative("PostureTask.gain", gain))
         self.weight = np.full(self._n, weight)
 
     @property
@@ -354,7 +368,7 @@ class PostureTask(Task):
 
     @weight.setter
     def weight(self, value) -> None:
-        self._weight = _readonly(np.array(value, dtype=float).reshape(self._n))
+        self._weight = _readonly(_nonnegative("PostureTask.weight", np.array(value, dtype=float).reshape(self._n)))
         self._H = _readonly(np.diag(self._weight))
         self._wg = _readonly(self._weight * self._gain)
 
@@ -365,7 +379,7 @@ class PostureTask(Task):
 
     @gain.setter
     def gain(self, value: float) -> None:
-        self._gain = float(value)
+        self._gain = float(_nonnegative("PostureTask.gain", value))
         self._wg = _readonly(self._weight * self._gain)
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
@@ -628,7 +642,11 @@ class DiffIK:
         self._qp_soft.settings.max_iter = 1000
         self._qp_soft.settings.verbose = False
         self._eye = _readonly(np.eye(n))
+        #: the QP's objectives; assign a new tuple to change them (the step composes what is here)
         self.tasks: tuple[Task, ...] = (self.frame_task, self.posture_task)
+        #: its hard limits; assign a new tuple to add one (a box on dq: its G None); the built-in ones stay
+        self.limits: tuple[Limit, ...] = (*self.box_limits, self.workspace)
+        self._composed = None
         self.failures = 0
         self.soft_solves = 0
         self.solves = 0
@@ -665,6 +683,47 @@ class DiffIK:
         """The joint acceleration [rad/s^2] that brought the previous step to ``dq`` (None after reset)."""
         return None if self._dq_prev is None else (dq - self._dq_prev) * (1.0 / self.dt)
 
+    def _compose(self) -> None:
+        """What the step assembles, from :attr:`tasks` and :attr:`limits` (once per change of either)."""
+        for t in self.tasks:
+            if not isinstance(t, Task):
+                from .errors import ConfigError
+
+                raise ConfigError("DiffIK.tasks", t, "Task objects (compute_qp_objective)")
+        builtin = (*self.box_limits, self.workspace)
+        for lim in builtin:
+            if lim not in self.limits:
+                from .errors import ConfigError
+
+                raise ConfigError("DiffIK.limits", type(lim).__name__, "every built-in limit kept (the robot's own "
+                                  "position, velocity, acceleration limits and the workspace): add, do not remove")
+        extra_limits = tuple(x for x in self.limits if x not in builtin)
+        home = self.configuration(self.model.home, np.zeros(self.model.n))
+        for lim in extra_limits:
+            if not isinstance(lim, Limit) or lim.compute_qp_inequalities(home, self.dt).G is not None:
+                from .errors import ConfigError
+
+                raise ConfigError("DiffIK.limits", lim, "Limit objects whose inequalities are a box on dq (G None); "
+                                  "walls in Cartesian space: [workspace] halfspaces")
+        self._extra_tasks = tuple(t for t in self.tasks if t is not self.frame_task and t is not self.posture_task)
+        self._extra_limits = extra_limits
+        self._w6 = None if self.frame_task in self.tasks else _readonly(np.zeros(6))
+        self._wp = None if self.posture_task in self.tasks else _readonly(np.zeros(self.model.n))
+        self._composed = (self.tasks, self.limits)
+
+    def _extras(self, configuration: Configuration, tracking: bool) -> None:
+        """The other tasks' objectives and the other limits' boxes, into the assembled QP."""
+        if tracking:
+            for t in self._extra_tasks:
+                obj = t.compute_qp_objective(configuration)
+                self._H += obj.H
+                self._g += obj.c
+        for lim in self._extra_limits:
+            ineq = lim.compute_qp_inequalities(configuration, self.dt)  # a box on dq (checked in _compose)
+            lo, hi = np.maximum(self._lb, ineq.lower), np.minimum(self._ub, ineq.upper)
+            ok = lo <= hi  # an empty box: the robot's own limits win
+            self._lb[ok], self._ub[ok] = lo[ok], hi[ok]
+
     def _box(self, configuration: Configuration) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on dq: the intersection of the three joint limits (``box_limits``).
 
@@ -700,6 +759,12 @@ class DiffIK:
             d = self.model.acceleration * self.dt * self.hold_deceleration
             lb = np.minimum(np.maximum(lb, configuration.dq - d), ub)
             ub = np.maximum(np.minimum(ub, configuration.dq + d), lb)
+        if self._composed is None or self._composed[0] is not self.tasks or self._composed[1] is not self.limits:
+            self._compose()
+        for lim in self._extra_limits:
+            ineq = lim.compute_qp_inequalities(configuration, self.dt)
+            lo, hi = np.maximum(lb, ineq.lower), np.minimum(ub, ineq.upper)
+            lb, ub = np.where(lo <= hi, lo, lb), np.where(lo <= hi, hi, ub)
         ws = self.workspace.compute_qp_inequalities(configuration, self.dt)
         return QPProblem(H, g, ws.G, ws.lower, ws.upper, lb, ub)
 
@@ -710,13 +775,18 @@ class DiffIK:
     def _assemble_at(self, q: np.ndarray, dq: np.ndarray, ee: EEKinematics, tracking: bool,
                      ddq: np.ndarray | None) -> None:
         # the tasks' fields read directly (same module): their properties cost ~50 ns each here
+        if self._composed is None or self._composed[0] is not self.tasks or self._composed[1] is not self.limits:
+            self._compose()
         ft, pt = self.frame_task, self.posture_task
         rot_err = pin.log3(ft._R.dot(ee.rotation.T)) if tracking else self._zero3  # .dot: 0.4 us less than @
         dv_lo, dv_hi = self.box_limits[1].window(ddq, self.dt)
         ik_kernel.assemble(
             ee.jacobian, ee.position, rot_err, ft._p, ft._ff, ft.gain, q, dq, dv_lo, dv_hi, tracking,
-            ft._weight, pt._weight, pt._gain, pt._home, self.damping,
+            ft._weight if self._w6 is None else self._w6, pt._weight if self._wp is None else self._wp,
+            pt._gain, pt._home, self.damping,
             self.dt * self.hold_deceleration, self.workspace.brake, self._const, self._out)
+        if self._extra_tasks or self._extra_limits:
+            self._extras(Configuration(q, dq, ee, ddq), tracking)
 
     def compiled_problem(self, configuration: Configuration, tracking: bool = True) -> QPProblem:
         """The QP the control path solves (compiled assembly; equal to :meth:`problem`), as copies."""

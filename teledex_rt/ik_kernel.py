@@ -1,12 +1,14 @@
 """The IK tick's QP assembly and integration, compiled (numba).
 
 :class:`teledex_rt.ik.DiffIK` defines its QP through small Task and Limit
-objects (the definitions; :meth:`DiffIK.problem` builds the QP from them and
-the tests check that against finite differences and a qpsolvers reference).
-In the control path the same numbers come from :func:`assemble`: one compiled
-call instead of some forty small numpy calls (~0.5 us each in Python, which
-was most of the step). The tests compare the two on random and adversarial
-configurations.
+objects (the definitions, ``DiffIK.tasks`` and ``DiffIK.limits``;
+:meth:`DiffIK.problem` builds the QP from them and the tests check that against
+finite differences and a qpsolvers reference). In the control path the frame
+task, the posture task and the built-in limits come from :func:`assemble`: one
+compiled call instead of some forty small numpy calls (~0.5 us each in Python,
+which was most of the step); any other task or box limit in those tuples is
+added by its own methods after it. The tests compare the two on random and
+adversarial configurations, with and without such additions.
 
 Pinocchio (kinematics, ``log3``) and proxsuite (the solve) stay the libraries'
 own calls; only the arithmetic between them is here.

@@ -414,3 +414,80 @@ def test_acceleration_and_jerk_limits_are_checked_at_construction():
         JointAccelerationLimit(np.ones(3), np.array([1.0, -1.0, 1.0]))
     with pytest.raises(ConfigError, match="limits.acceleration"):
         JointAccelerationLimit(np.array([1.0, np.nan, 1.0]))
+
+
+def _elbow_task(n: int, joint: int, value: float, weight: float, gain: float):
+    """A task kind the IK does not know: keep one joint (the xArm7's elbow, joint4) near a value,
+    written the way a user writes one (a Task subclass with its error and Jacobian)."""
+    from teledex_rt.ik import Task
+
+    class _Elbow(Task):
+        def __init__(self):
+            self.weight = np.array([weight])
+
+        def compute_error(self, configuration):
+            return np.array([gain * (value - configuration.q[joint])])
+
+        def compute_jacobian(self, configuration):
+            J = np.zeros((1, n))
+            J[0, joint] = 1.0
+            return J
+
+    return _Elbow()
+
+
+def test_a_new_task_kind_changes_what_step_does_and_equals_its_definition():
+    """Adding a task to ik.tasks (here one the IK has never heard of) changes step() itself; the step's QP
+    is still exactly the one the objects define; removing it restores the old step bit for bit."""
+    from teledex_rt.ik import JointVelocityLimit
+
+    cfg = ControllerConfig.load("xarm7")
+    model = KinematicModel(cfg.model, cfg.limits)
+    ik = DiffIK(model, cfg, 1 / 500)
+    p, R = model.fk(model.home)
+    ik.frame_task.set_target(p + np.array([0.0, 0.05, 0.02]), R)
+    q, dq = model.home.copy(), np.zeros(model.n)
+
+    def run(steps=300):
+        ik.reset()
+        x, v = q.copy(), dq.copy()
+        for _ in range(steps):
+            r = ik.step(x, v)
+            x, v = r.q, r.dq
+        return x
+
+    base = run()
+    elbow = _elbow_task(model.n, 3, model.home[3] + 0.3, 5.0, 10.0)
+    original = ik.tasks
+    ik.tasks = (*ik.tasks, elbow)
+    c = ik.configuration(q + 0.1, dq + 0.05)
+    _assert_same_qp(ik.compiled_problem(c), ik.problem(c), "with the new task")
+    moved = run()
+    assert moved[3] - base[3] > 0.1  # the elbow is pulled toward home + 0.3 rad (the EE task uses the redundancy)
+    ik.tasks = original
+    assert np.array_equal(run(), base)
+    # a limit added the same way: a slower box on dq, honoured by the step
+    ik.reset()
+    slow = JointVelocityLimit(0.1 * model.velocity)
+    ik.limits = (*ik.limits, slow)
+    c = ik.configuration(q, dq)
+    _assert_same_qp(ik.compiled_problem(c), ik.problem(c), "with the new limit")
+    r = ik.step(q, dq)
+    assert np.all(np.abs(r.dq) <= 0.1 * model.velocity + 1e-9) and np.abs(r.dq).max() > 0
+    ik.limits = ik.limits[:3]  # the workspace removed: refused, naming it
+    with pytest.raises(ConfigError, match="every built-in limit kept"):
+        ik.step(q, dq)
+
+
+def test_task_weights_and_gains_are_checked_at_construction():
+    from teledex_rt.ik import FrameTask, PostureTask
+
+    with pytest.raises(ConfigError, match="FrameTask.weight"):
+        FrameTask(-1.0, 0.1, 10.0)
+    with pytest.raises(ConfigError, match="FrameTask.gain"):
+        FrameTask(1.0, 0.1, float("nan"))
+    with pytest.raises(ConfigError, match="PostureTask.gain"):
+        PostureTask(np.zeros(3), 1.0, -2.0)
+    t = PostureTask(np.zeros(3), 1.0, 1.0)
+    with pytest.raises(ConfigError, match="PostureTask.weight"):
+        t.weight = [1.0, -1.0, 0.0]
