@@ -45,6 +45,38 @@ class Status(str, enum.Enum):
     HOLD = "hold"
 
 
+class Reason(enum.StrEnum):
+    """Why the supervisor is in its state (the tick's ``reason``). A :meth:`Pipeline.halt` carries the
+    robot's own text instead (its fault, or "stopping")."""
+
+    NONE = ""
+    WAITING = "waiting for the phone"
+    PHONE_DISCONNECTED = "phone disconnected"
+    RESUMED = "resumed: press to move"
+    DEADMAN_RELEASED = "deadman released"
+    DISENGAGED = "disengaged"
+    TRACKING_JUMP = "tracking jump"
+    STALE = "stale stream"
+    DISCONNECT = "disconnect"
+    RECONNECT = "reconnect"
+
+
+_HOLDS = frozenset({Reason.DEADMAN_RELEASED, Reason.DISENGAGED, Reason.TRACKING_JUMP, Reason.STALE, Reason.DISCONNECT,
+                    Reason.RECONNECT})
+HALT = "halt"  #: in TRANSITIONS: a halt's own text
+#: every transition the supervisor makes, (from, to) -> the reasons it gives; nothing else happens
+TRANSITIONS: dict[tuple[Status, Status], frozenset] = {
+    (Status.IDLE, Status.IDLE): frozenset({Reason.PHONE_DISCONNECTED, Reason.RESUMED}),
+    (Status.IDLE, Status.TRACKING): frozenset({Reason.NONE}),  # a press (an edge), the stream fresh
+    (Status.HOLD, Status.TRACKING): frozenset({Reason.NONE}),  # a press after the hold
+    (Status.TRACKING, Status.TRACKING): frozenset({Reason.NONE}),  # re-anchored (a restarted filter, a mode)
+    (Status.TRACKING, Status.HOLD): _HOLDS | {HALT},
+    (Status.HOLD, Status.HOLD): _HOLDS | {HALT},  # another reason while braking
+    (Status.IDLE, Status.HOLD): frozenset({HALT}),
+    (Status.HOLD, Status.IDLE): frozenset({Reason.DEADMAN_RELEASED, Reason.RESUMED}),  # at rest; after a halt
+}
+
+
 def rotation_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
     out = pin.Quaternion(R).coeffs()[_WXYZ]  # coeffs: x, y, z, w
@@ -176,7 +208,7 @@ class Pipeline:
         self.q = np.array(self.model.home if q is None else q, dtype=float)
         self.dq = np.zeros(self.model.n)
         self.status = Status.IDLE
-        self.reason = "waiting for the phone"
+        self.reason: str = Reason.WAITING
         self._conn: int | None = None
         self._connected = False
         self._enable_prev = False
@@ -209,7 +241,7 @@ class Pipeline:
         """Hold (brake to rest) and never engage until :meth:`resume`: the robot stopped itself
         (a reflex), or the run is ending. ``reason`` shows as the tick's reason."""
         self._halted = reason
-        self._hold(reason)
+        self._hold(reason, halt=True)
 
     def resume(self, q: np.ndarray) -> None:
         """After :meth:`halt`: continue from the measured joints ``q`` [rad] at rest; engaging needs
@@ -218,7 +250,7 @@ class Pipeline:
         self.q = np.array(q, dtype=float)
         self.dq = np.zeros(self.model.n)
         self.ik.reset()
-        self.status, self.reason = Status.IDLE, "resumed: press to move"
+        self._go(Status.IDLE, Reason.RESUMED)
         self._need_edge = self.sup.enable != "always"
 
     @property
@@ -230,12 +262,17 @@ class Pipeline:
         mode = self.sup.enable
         return True if mode == "always" else (s.toggle if mode == "toggle" else s.button)
 
-    def _hold(self, reason: str) -> None:
+    def _go(self, status: Status, reason: str, halt: bool = False) -> None:
+        """The one way the supervisor changes state: a transition of :data:`TRANSITIONS`."""
+        assert (halt and HALT in TRANSITIONS.get((self.status, status), ())) or \
+            reason in TRANSITIONS.get((self.status, status), ()), (self.status, status, reason)
+        self.status, self.reason = status, reason
+
+    def _hold(self, reason: str, halt: bool = False) -> None:
         if self.status != Status.HOLD or self.reason != reason:
             log.info("hold: %s", reason)
             self.counters.holds[reason] = self.counters.holds.get(reason, 0) + 1
-        self.status = Status.HOLD
-        self.reason = reason
+        self._go(Status.HOLD, reason, halt)
         self.mapping.release()
         self._target = None
         self._pending = None
@@ -249,8 +286,7 @@ class Pipeline:
         self.trajectory.reset(ee.position, ee.rotation, ee.jacobian @ self.dq)
         self._target = (ee.position, ee.rotation)
         self._pending = None
-        self.status = Status.TRACKING
-        self.reason = ""
+        self._go(Status.TRACKING, Reason.NONE)
         self.counters.engagements += 1
         log.info("tracking (anchored at t=%.3f s)", t)
 
@@ -289,9 +325,9 @@ class Pipeline:
         if event.kind == "disconnect":
             self._connected = False
             if self.status == Status.TRACKING:
-                self._hold("disconnect")
+                self._hold(Reason.DISCONNECT)
             elif self.status == Status.IDLE:
-                self.reason = "phone disconnected"
+                self._go(Status.IDLE, Reason.PHONE_DISCONNECTED)
         elif event.kind == "connect":
             self._connected = True
 
@@ -373,7 +409,7 @@ class Pipeline:
             self._need_edge = self.sup.enable != "always"
             self._enable_prev = self.sup.enable != "always"
             if self.status == Status.TRACKING:
-                self._hold("reconnect")
+                self._hold(Reason.RECONNECT)
         self._last_sample_t = s.t
         if self.hand is not None:  # every sample: repeats are cheap, a lost hand holds then opens slowly
             self._hand_target = self.hand.retarget_sample(s)
@@ -399,11 +435,11 @@ class Pipeline:
             self.counters.jumps += 1
             self._jump_until = s.t + self.sup.jump_hold
             if self.status == Status.TRACKING:
-                self._hold("tracking jump")
+                self._hold(Reason.TRACKING_JUMP)
             return
         if self.status == Status.TRACKING:
             if not enabled:
-                self._hold("deadman released" if self.sup.enable == "button" else "disengaged")
+                self._hold(Reason.DEADMAN_RELEASED if self.sup.enable == "button" else Reason.DISENGAGED)
                 return
             if upd.status == FilterStatus.INIT:  # the filter restarted after a gap: re-anchor there
                 self._engage(s.t)
@@ -428,7 +464,7 @@ class Pipeline:
         if self.status == Status.TRACKING:
             last = self._last_accept_t
             if last is None or t - last > self.sup.stale_after:
-                self._hold("stale stream")
+                self._hold(Reason.STALE)
             elif (self._last_sample_t is not None and t - self._last_sample_t > 1.5 * FRAME_PERIOD
                   and t - self._last_predict_t >= FRAME_PERIOD):
                 # a missed frame: follow the prediction, at the phone's frame rate (ruckig
@@ -452,8 +488,8 @@ class Pipeline:
         else:
             t2 = time.perf_counter()
             res = self.ik.step(self.q, self.dq, tracking=False)
-            if self.status == Status.HOLD and self.reason == "deadman released" and not res.dq.any():
-                self.status, self.reason = Status.IDLE, "deadman released"
+            if self.status == Status.HOLD and self.reason == Reason.DEADMAN_RELEASED and not res.dq.any():
+                self._go(Status.IDLE, Reason.DEADMAN_RELEASED)
         if res.status == IKStatus.FALLBACK:
             self.counters.ik_fallbacks += 1
         self.q, self.dq = res.q, res.dq

@@ -355,3 +355,32 @@ def test_a_workspace_box_that_leaves_out_home_is_refused_with_the_home_position(
     with pytest.raises(ConfigError, match=r"workspace = .*min \[0\.4, -0\.4, 0\.08\].*contains the EE position at "
                                           r"home, \[0\.3323"):
         Pipeline(ControllerConfig.load(str(p)))
+
+
+def test_the_supervisor_makes_only_the_transitions_of_its_table():
+    """States and reasons are enums with one transition table (pipeline.TRANSITIONS): a stream with a
+    release, a jump, a gap, a reconnect and a disconnect goes only through listed transitions, and
+    reaches every kind of hold; a transition the table lacks is refused."""
+    from teledex_rt.pipeline import TRANSITIONS, Reason
+
+    segs = [("still", 0.3, None), ("reach", 0.5, [0.0, 0.05, 0.0]), ("release", 0.4, None),
+            ("reach", 0.4, [0.0, 0.1, 0.0]), ("jump", 0.8, [0.25, 0.0, 0.1]), ("still", 0.4, None),
+            ("gap", 0.5, None), ("still", 0.6, None), ("reconnect", 0.3, None), ("release", 0.1, None),
+            ("still", 0.6, None)]
+    pipe = pipeline("xarm7")
+    seen = set()
+    prev = (pipe.status, pipe.reason)
+    for tick in replay(build_stream(segs), pipe):
+        now = (tick.status, tick.reason)
+        if now != prev:
+            seen.add((prev[0], now[0], now[1]))
+        prev = now
+    for a, b, reason in seen:
+        assert reason in TRANSITIONS[(a, b)], (a, b, reason)
+        assert isinstance(reason, Reason)
+    holds = {r for a, b, r in seen if b == Status.HOLD}
+    assert {Reason.DEADMAN_RELEASED, Reason.TRACKING_JUMP, Reason.STALE} <= holds, seen
+    assert any(b == Status.IDLE and r == Reason.DEADMAN_RELEASED for a, b, r in seen)  # at rest after a release
+    pipe.reset()
+    with pytest.raises(AssertionError):
+        pipe._go(Status.IDLE, Reason.TRACKING_JUMP)  # IDLE -> IDLE for a jump: not a transition
