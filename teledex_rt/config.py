@@ -150,7 +150,9 @@ def mount_offset(mount: str, base_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     Raises:
         ConfigError: an unknown preset, a missing or invalid file.
     """
-    from .hardware import MountParams, presets, rpy_from_matrix, t_ph
+    import pinocchio as pin
+
+    from .hardware import MountParams, presets, t_ph
     from .hardware.tph import is_t_ph, t_ph_from_toml
 
     if mount.endswith(".toml"):
@@ -168,18 +170,15 @@ def mount_offset(mount: str, base_dir: Path) -> tuple[np.ndarray, np.ndarray]:
         if mount not in presets():
             raise ConfigError("mapping.mount", mount, f"a mount preset ({', '.join(presets())}) or a .toml path")
         T = t_ph(MountParams.preset(mount))
-    return T[:3, 3].copy(), rpy_from_matrix(T[:3, :3])
+    return T[:3, 3].copy(), pin.rpy.matrixToRpy(T[:3, :3])
 
 
-def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
-    """Rotation from roll, pitch, yaw [rad] (URDF convention: R = Rz(yaw) Ry(pitch) Rx(roll))."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
+def rpy_matrix(rpy) -> np.ndarray:
+    """Rotation from roll, pitch, yaw [rad] (URDF convention: R = Rz(yaw) Ry(pitch) Rx(roll)): Pinocchio's
+    ``rpy.rpyToMatrix`` (imported here: the CLI's parser loads no Pinocchio)."""
+    import pinocchio as pin
+
+    return pin.rpy.rpyToMatrix(*(float(v) for v in rpy))
 
 
 @dataclass(frozen=True)

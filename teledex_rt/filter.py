@@ -55,6 +55,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
 
@@ -68,98 +69,12 @@ FILTERS_DIR = resource_dir("filters")
 
 
 # --------------------------------------------------------------------------- SO(3)
-
-_SMALL_ANGLE = 1e-4  # [rad] below it, the Taylor series (error < theta^4 / 120 ~ 1e-18)
-
-
-def so3_hat(v: np.ndarray) -> np.ndarray:
-    """The skew-symmetric matrix ``[v]x`` of a 3-vector (``[v]x @ w == cross(v, w)``)."""
-    x, y, z = float(v[0]), float(v[1]), float(v[2])
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+# One toolkit for the whole package: Pinocchio's exp3 / log3 (rotation vectors [rad]).
 
 
-def so3_exp(v: np.ndarray) -> np.ndarray:
-    """The rotation matrix of the rotation vector ``v`` [rad] (Rodrigues' formula).
-
-    Exact to machine precision for every angle, including 0 (Taylor series
-    below 1e-4 rad) and angles of pi and beyond (the rotation is periodic).
-
-    Args:
-        v: Rotation vector, shape (3,): axis times angle [rad].
-
-    Returns:
-        A new 3x3 rotation matrix.
-    """
-    x, y, z = float(v[0]), float(v[1]), float(v[2])
-    t2 = x * x + y * y + z * z
-    if t2 < _SMALL_ANGLE * _SMALL_ANGLE:
-        a = 1.0 - t2 / 6.0  # sin(t) / t
-        b = 0.5 - t2 / 24.0  # (1 - cos(t)) / t^2
-    else:
-        t = math.sqrt(t2)
-        a = math.sin(t) / t
-        b = (1.0 - math.cos(t)) / t2
-    # R = I + a [v]x + b [v]x^2, with [v]x^2 = v v^T - |v|^2 I
-    return np.array(
-        [
-            [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
-            [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
-            [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
-        ]
-    )
-
-
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """The rotation vector [rad] of a rotation matrix, with angle in [0, pi].
-
-    Numerically safe everywhere: the angle is ``atan2(sin, cos)`` (accurate at
-    every angle, unlike ``arccos``), a Taylor series is used near 0 and, near
-    pi, the axis is read from the symmetric part of ``R`` (where the
-    antisymmetric part vanishes). At exactly pi either of the two equivalent
-    vectors ``+-pi * axis`` may be returned.
-
-    Args:
-        R: A 3x3 rotation matrix (orthonormal, det +1; not checked).
-
-    Returns:
-        A new rotation vector, shape (3,).
-    """
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
-    # 2 sin(t) k = vee(R - R^T); 2 cos(t) = trace - 1
-    wx, wy, wz = r21 - r12, r02 - r20, r10 - r01
-    s2 = math.sqrt(wx * wx + wy * wy + wz * wz)  # 2 sin(t)
-    c2 = r00 + r11 + r22 - 1.0  # 2 cos(t)
-    t = math.atan2(s2, c2)
-    if t < _SMALL_ANGLE:
-        f = 0.5 + t * t / 12.0  # t / (2 sin t)
-        return np.array([wx * f, wy * f, wz * f])
-    if t < math.pi - 1e-3:
-        f = t / s2
-        return np.array([wx * f, wy * f, wz * f])
-    # Near pi: (R + R^T) / 2 - cos(t) I = (1 - cos(t)) k k^T. Take the column of
-    # the largest diagonal entry (the best conditioned), normalise it, and take
-    # the sign from the antisymmetric part (sin(t) k) while it is still there.
-    c = 0.5 * c2
-    d = (r00 - c, r11 - c, r22 - c)
-    i = max(range(3), key=d.__getitem__)
-    if i == 0:
-        k = (d[0], 0.5 * (r01 + r10), 0.5 * (r02 + r20))
-    elif i == 1:
-        k = (0.5 * (r01 + r10), d[1], 0.5 * (r12 + r21))
-    else:
-        k = (0.5 * (r02 + r20), 0.5 * (r12 + r21), d[2])
-    n = math.sqrt(k[0] * k[0] + k[1] * k[1] + k[2] * k[2])
-    if not n > 1e-300:  # not a rotation matrix (for a rotation, n >= (1 - cos t) / 3)
-        return np.array([t, 0.0, 0.0])
-    sign = -1.0 if k[0] * wx + k[1] * wy + k[2] * wz < 0.0 else 1.0
-    f = sign * t / n
-    return np.array([k[0] * f, k[1] * f, k[2] * f])
-
-
-def rotation_angle(R: np.ndarray) -> float:
-    """The angle [rad] of a rotation matrix, in [0, pi] (accurate at every angle)."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
-    return math.atan2(math.hypot(r21 - r12, r02 - r20, r10 - r01), r00 + r11 + r22 - 1.0)
+def _rotation_angle(R: np.ndarray) -> float:
+    """The angle [rad] of a rotation matrix, in [0, pi]."""
+    return float(np.linalg.norm(pin.log3(R)))
 
 
 # --------------------------------------------------------------------------- configuration
@@ -678,12 +593,12 @@ class PoseFilter:
         Xp, Pp = cp.predicted()
         Xr, Pr = cr.predicted()
         # orientation: fold the predicted voluntary angle into the reference (theta -> 0)
-        R_pred = self._R_hat.dot(so3_exp(Xr[0]))
+        R_pred = self._R_hat.dot(pin.exp3(Xr[0]))
         Xr[0] = 0.0
 
         # ---- innovations (the tremor estimate is part of the prediction) and gates
         y_p, s_p = cp.innovation(Xp, Pp, p)
-        y_r, s_r = cr.innovation(Xr, Pr, so3_log(R_pred.T.dot(R)))
+        y_r, s_r = cr.innovation(Xr, Pr, pin.log3(R_pred.T.dot(R)))
         yy_p, yy_r = float(y_p.dot(y_p)), float(y_r.dot(y_r))
         e_p = math.sqrt(yy_p)
         e_r = math.sqrt(yy_r)
@@ -706,7 +621,7 @@ class PoseFilter:
         self._cand.clear()
         cp.correct(Xp, Pp, y_p)
         cr.correct(Xr, Pr, y_r)
-        self._R_hat = R_pred.dot(so3_exp(cr.X[0]))
+        self._R_hat = R_pred.dot(pin.exp3(cr.X[0]))
         cr.X[0] = 0.0
         _clamp_norm(cp.X[1], c.prediction_max_velocity)
         _clamp_norm(cr.X[1], c.prediction_max_angular_velocity)
@@ -722,7 +637,7 @@ class PoseFilter:
         if cand:
             _, p_last, R_last = cand[-1]
             dp = p - p_last
-            agree = math.sqrt(float(dp @ dp)) <= c.gate_position and rotation_angle(R_last.T @ R) <= c.gate_rotation
+            agree = math.sqrt(float(dp @ dp)) <= c.gate_position and _rotation_angle(R_last.T @ R) <= c.gate_rotation
             if not agree:
                 cand.clear()
         cand.append((t, p.copy(), R.copy()))
@@ -775,7 +690,7 @@ class PoseFilter:
         Xp, Xr = self._cp.X, self._cr.X
         pos = Xp[0] + Xp[1] * dt + (0.5 * dt * dt) * Xp[2]
         if dt > 0.0:
-            rot = self._R_hat @ so3_exp(Xr[1] * dt + (0.5 * dt * dt) * Xr[2])
+            rot = self._R_hat @ pin.exp3(Xr[1] * dt + (0.5 * dt * dt) * Xr[2])
             return pos, rot, Xp[1] + Xp[2] * dt, Xr[1] + Xr[2] * dt
         return pos, self._R_hat.copy(), Xp[1].copy(), Xr[1].copy()
 

@@ -6,6 +6,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -21,14 +22,15 @@ from teledex_rt.filter import (
     FilterUpdate,
     GateReason,
     PoseFilter,
-    rotation_angle,
-    so3_exp,
-    so3_hat,
-    so3_log,
 )
 from teledex_rt.link.synth import StreamSpec, bundled_trace, synthetic_stream
 
 PRESETS = ("default", "smooth", "reactive")
+
+
+def _angle(R) -> float:
+    """The angle [rad] of a rotation matrix (Pinocchio's log3: the package's one SO(3) toolkit)."""
+    return float(np.linalg.norm(pin.log3(np.asarray(R, float))))
 DT = 1 / 60
 
 
@@ -174,39 +176,39 @@ def _is_rotation(R: np.ndarray, tol: float = 1e-12) -> bool:
 @given(vectors, st.floats(0.0, math.pi - 1e-6))
 def test_so3_round_trip(axis, angle):
     v = _axis(axis) * angle
-    R = so3_exp(v)
+    R = pin.exp3(v)
     assert _is_rotation(R)
-    np.testing.assert_allclose(so3_log(R), v, atol=1e-9)
+    np.testing.assert_allclose(pin.log3(R), v, atol=1e-9)
     np.testing.assert_allclose(R, Rotation.from_rotvec(v).as_matrix(), atol=1e-12)
-    assert rotation_angle(R) == pytest.approx(angle, abs=1e-9)
+    assert np.linalg.norm(pin.log3(R)) == pytest.approx(angle, abs=1e-9)
 
 
 @settings(max_examples=200, deadline=None)
 @given(vectors, st.floats(0.0, 50.0))
 def test_so3_exp_any_angle_and_log_inverts_it(axis, angle):
-    R = so3_exp(_axis(axis) * angle)
+    R = pin.exp3(_axis(axis) * angle)
     assert _is_rotation(R)
-    w = so3_log(R)
+    w = pin.log3(R)
     assert np.linalg.norm(w) <= math.pi + 1e-12
-    np.testing.assert_allclose(so3_exp(w), R, atol=1e-9)
+    np.testing.assert_allclose(pin.exp3(w), R, atol=1e-9)
 
 
 @settings(max_examples=200, deadline=None)
 @given(vectors, st.floats(1e-300, 1e-3))
 def test_so3_near_zero(axis, angle):
     v = _axis(axis) * angle
-    R = so3_exp(v)
+    R = pin.exp3(v)
     assert _is_rotation(R)
-    np.testing.assert_allclose(R, np.eye(3) + so3_hat(v), atol=angle**2)  # first order
-    w = so3_log(R)
+    np.testing.assert_allclose(R, np.eye(3) + pin.skew(v), atol=angle**2)  # first order
+    w = pin.log3(R)
     assert np.all(np.isfinite(w))
     # relative accuracy where the matrix still resolves the angle (above ~1e-8 rad)
     np.testing.assert_allclose(w, v, atol=max(1e-16, angle * 1e-7) if angle < 1e-8 else angle * 1e-7)
 
 
 def test_so3_at_zero():
-    np.testing.assert_array_equal(so3_exp(np.zeros(3)), np.eye(3))
-    np.testing.assert_array_equal(so3_log(np.eye(3)), np.zeros(3))
+    np.testing.assert_array_equal(pin.exp3(np.zeros(3)), np.eye(3))
+    np.testing.assert_array_equal(pin.log3(np.eye(3)), np.zeros(3))
 
 
 @settings(max_examples=200, deadline=None)
@@ -214,10 +216,10 @@ def test_so3_at_zero():
 def test_so3_near_pi(axis, eps):
     angle = math.pi - eps
     k = _axis(axis)
-    R = so3_exp(k * angle)
-    w = so3_log(R)
+    R = pin.exp3(k * angle)
+    w = pin.log3(R)
     assert np.linalg.norm(w) == pytest.approx(angle, abs=1e-9)
-    np.testing.assert_allclose(so3_exp(w), R, atol=1e-9)
+    np.testing.assert_allclose(pin.exp3(w), R, atol=1e-9)
     # the axis up to the sign ambiguity at exactly pi
     assert abs(abs(float(w @ k)) / np.linalg.norm(w) - 1.0) < 1e-9
     if eps > 1e-6:  # away from exactly pi the sign is determined
@@ -228,10 +230,10 @@ def test_so3_near_pi(axis, eps):
 def test_so3_log_at_pi_exactly(axis):
     k = _axis(axis)
     R = 2 * np.outer(k, k) - np.eye(3)  # rotation by pi about k
-    w = so3_log(R)
+    w = pin.log3(R)
     assert np.linalg.norm(w) == pytest.approx(math.pi)
     np.testing.assert_allclose(np.abs(w), np.abs(k) * math.pi, atol=1e-12)
-    np.testing.assert_allclose(so3_exp(w), R, atol=1e-12)
+    np.testing.assert_allclose(pin.exp3(w), R, atol=1e-12)
 
 
 # --------------------------------------------------------------------------- smoothing
@@ -260,14 +262,14 @@ def test_rotating_stream_is_smoothed(name, ratio):
     n = 300
     t = np.cumsum(rng.uniform(0.012, 0.022, n))
     w = np.array([0.3, -0.8, 1.2])  # rad/s, body frame
-    R0 = so3_exp(np.array([0.2, 0.1, -0.3]))
-    truth = [R0 @ so3_exp(w * (ti - t[0])) for ti in t]
-    meas = [R @ so3_exp(rng.normal(0, 2e-3, 3)) for R in truth]
+    R0 = pin.exp3(np.array([0.2, 0.1, -0.3]))
+    truth = [R0 @ pin.exp3(w * (ti - t[0])) for ti in t]
+    meas = [R @ pin.exp3(rng.normal(0, 2e-3, 3)) for R in truth]
     f = PoseFilter(FilterConfig.load(name))
     ups = [f.update(t[i], np.zeros(3), meas[i]) for i in range(n)]
     out = [u.rotation for u in ups]
-    raw = [rotation_angle(meas[i].T @ truth[i]) for i in range(60, n)]
-    flt = [rotation_angle(out[i].T @ truth[i]) for i in range(60, n)]
+    raw = [_angle(meas[i].T @ truth[i]) for i in range(60, n)]
+    flt = [_angle(out[i].T @ truth[i]) for i in range(60, n)]
     assert _rms(np.array(flt)[:, None]) < ratio * _rms(np.array(raw)[:, None])
     assert all(_is_rotation(R, 1e-9) for R in out)
     np.testing.assert_allclose(np.mean([u.angular_velocity for u in ups[100:]], axis=0), w, atol=0.05)
@@ -295,7 +297,7 @@ def test_realistic_stream_default_preset():
     g = PoseFilter(FilterConfig.load("default"))
     clean = [g.update(t[i], truth[i], truth_R[i]) for i in range(len(t))]
     assert max(np.linalg.norm(c.position - truth[i]) for i, c in enumerate(clean)) < 1e-3
-    assert max(rotation_angle(c.rotation.T @ truth_R[i]) for i, c in enumerate(clean)) < 2e-3
+    assert max(_angle(c.rotation.T @ truth_R[i]) for i, c in enumerate(clean)) < 2e-3
 
 
 # --------------------------------------------------------------------------- gating and jumps
@@ -320,10 +322,10 @@ def test_smaller_outliers_gated_by_mahalanobis_and_rotation():
     u = f.update(t + DT, np.array([0.0, 0.05, 0.0]), np.eye(3))  # 5 cm < gate.position
     assert u.status is FilterStatus.GATED and u.reason is GateReason.MAHALANOBIS
     assert u.mahalanobis > f.config.gate_mahalanobis
-    u = f.update(t + 2 * DT, np.zeros(3), so3_exp(np.array([0.0, 0.0, 1.0])))
+    u = f.update(t + 2 * DT, np.zeros(3), pin.exp3(np.array([0.0, 0.0, 1.0])))
     assert u.status is FilterStatus.GATED and u.reason is GateReason.ROTATION
     assert u.innovation_rotation == pytest.approx(1.0, abs=0.01)
-    assert rotation_angle(u.rotation) < 1e-3
+    assert _angle(u.rotation) < 1e-3
     assert f.update(t + 3 * DT, np.zeros(3), np.eye(3)).status is FilterStatus.ACCEPTED
 
 
@@ -389,7 +391,7 @@ def _moving(f: PoseFilter, v, w, n: int = 60):
     v, w = np.asarray(v, float), np.asarray(w, float)
     for i in range(n):
         t = i * DT
-        p, R = v * t, so3_exp(w * t)
+        p, R = v * t, pin.exp3(w * t)
         f.update(t, p, R)
     return t, p, R
 
@@ -409,9 +411,9 @@ def test_prediction_continues_motion_across_a_short_gap_then_holds():
     assert isinstance(e, FilterEstimate) and e.predicted and not e.held
     assert e.age == pytest.approx(0.05)
     np.testing.assert_allclose(e.position, p + v * 0.05, atol=5e-4)
-    assert rotation_angle(e.rotation.T @ (R @ so3_exp(w * 0.05))) < 2e-3
+    assert _angle(e.rotation.T @ (R @ pin.exp3(w * 0.05))) < 2e-3
     # the next sample after the 50 ms gap continues the motion and is accepted
-    u = f.update(t + 0.05, v * (t + 0.05), so3_exp(w * (t + 0.05)))
+    u = f.update(t + 0.05, v * (t + 0.05), pin.exp3(w * (t + 0.05)))
     assert u.status is FilterStatus.ACCEPTED
     np.testing.assert_allclose(u.position, v * (t + 0.05), atol=5e-4)
     # beyond max_gap: held at the prediction max_gap after the last sample, zero velocity
@@ -526,7 +528,7 @@ def test_never_raises_never_nan(steps):
     t = 0.0
     for dt, p, rv, corrupt in steps:
         t += dt
-        R = so3_exp(np.array(rv))
+        R = pin.exp3(np.array(rv))
         if corrupt:
             R = R * 1.5
         u = f.update(t, np.array(p), R)
@@ -546,7 +548,7 @@ def test_reset_and_reset_to():
     f.reset()
     assert not f.initialized and f.predict(10.0) is None
     assert f.update(0.0, np.zeros(3), np.eye(3)).status is FilterStatus.INIT
-    R = so3_exp(np.array([0.1, 0.2, 0.3]))
+    R = pin.exp3(np.array([0.1, 0.2, 0.3]))
     u = f.reset_to(5.0, np.array([0.1, 0.2, 0.3]), R)
     assert u.status is FilterStatus.INIT and f.last_time == 5.0
     e = f.predict(5.05)

@@ -18,10 +18,10 @@ runtime reads a mount's T_PH (or a committed ``hardware/stl/<preset>/t_ph.toml``
 
 from .layout import Layout, layout
 from .params import DEFAULT_PRESET, PHONES, WRISTS, MountParams, presets
-from .tph import load_t_ph, rpy_from_matrix, t_ph, t_ph_toml
+from .tph import load_t_ph, t_ph, t_ph_toml
 
 __all__ = ["MountParams", "presets", "DEFAULT_PRESET", "PHONES", "WRISTS", "Layout", "layout",
-           "t_ph", "t_ph_toml", "load_t_ph", "rpy_from_matrix", "build"]
+           "t_ph", "t_ph_toml", "load_t_ph", "build"]
 
 
 def build(*args, **kwargs):

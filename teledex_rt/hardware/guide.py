@@ -6,7 +6,7 @@ import math
 from pathlib import Path
 
 from .layout import Layout
-from .tph import rpy_from_matrix, t_ph
+from .tph import _rpy, t_ph
 
 __all__ = ["bill_of_materials", "write_guide", "STANDARD_LENGTHS"]
 
@@ -49,7 +49,7 @@ def write_guide(path: Path, lay: Layout, preset: str | None, parts: dict[str, di
     ``pictures``: name -> png file name; ``t_ph_file``, ``params_file``: paths relative to the guide."""
     p = lay.params
     T = t_ph(p)
-    off, rpy = T[:3, 3], rpy_from_matrix(T[:3, :3])
+    off, rpy = T[:3, 3], _rpy(T[:3, :3])
     title = preset or "custom parameters"
     L = []
     L.append(f"# Wrist-mounted phone mount: {title}\n")

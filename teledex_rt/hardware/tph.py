@@ -6,12 +6,11 @@ at the wrist joint centre, x toward the fingers, z dorsal). The controller's ``[
 ``hand_offset`` [m] and ``hand_rpy`` [rad] (URDF roll-pitch-yaw, R = Rz(yaw) Ry(pitch) Rx(roll),
 as :func:`teledex_rt.config.rpy_matrix`) hold it, and the pipeline tracks T_AH = T_AP T_PH.
 
-numpy and the standard library only: no CAD library needed.
+numpy, and Pinocchio's roll-pitch-yaw: no CAD library needed.
 """
 
 from __future__ import annotations
 
-import math
 import os
 import tomllib
 
@@ -22,7 +21,7 @@ from ..errors import ConfigError
 from .layout import layout
 from .params import MountParams
 
-__all__ = ["t_ph", "rpy_from_matrix", "t_ph_toml", "load_t_ph", "t_ph_from_keys", "t_ph_from_toml", "is_t_ph"]
+__all__ = ["t_ph", "t_ph_toml", "load_t_ph", "t_ph_from_keys", "t_ph_from_toml", "is_t_ph"]
 
 
 def t_ph(params: MountParams) -> np.ndarray:
@@ -33,13 +32,11 @@ def t_ph(params: MountParams) -> np.ndarray:
     return T
 
 
-def rpy_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Roll, pitch, yaw [rad] with R = Rz(yaw) Ry(pitch) Rx(roll) (inverse of ``rpy_matrix``)."""
-    R = np.asarray(R, float)
-    pitch = -math.asin(max(-1.0, min(1.0, R[2, 0])))
-    if abs(math.cos(pitch)) < 1e-9:  # gimbal lock: put everything in yaw
-        return np.array([0.0, pitch, math.atan2(-R[0, 1], R[1, 1])])
-    return np.array([math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])])
+def _rpy(R: np.ndarray) -> np.ndarray:
+    """Roll, pitch, yaw [rad], R = Rz(yaw) Ry(pitch) Rx(roll): Pinocchio's ``rpy.matrixToRpy``."""
+    import pinocchio as pin
+
+    return pin.rpy.matrixToRpy(np.asarray(R, float))
 
 
 def t_ph_from_keys(hand_offset, hand_rpy) -> np.ndarray:
@@ -54,7 +51,7 @@ def t_ph_toml(params: MountParams, preset: str | None = None) -> str:
     """The snippet: comments on where it comes from, then the two keys to paste into ``[mapping]``."""
     T = t_ph(params)
     off = T[:3, 3]
-    rpy = rpy_from_matrix(T[:3, :3])
+    rpy = _rpy(T[:3, :3])
     name = preset or "custom parameters"
     return (
         f"# T_PH (phone -> hand) of the printed teledex-rt wrist mount, preset {name}:\n"
