@@ -453,11 +453,14 @@ def check_mujoco(config, findings: list[Finding]) -> None:
     from .sim import sim_robot
 
     dropped: list[str] = []
+    repaired: list[str] = []
 
     class _Meshes(logging.Handler):  # the scene's one line per unreadable mesh, summed up here
         def emit(self, record):
             if "cannot read" in record.getMessage():
                 dropped.append(record.getMessage())
+            elif "MuJoCo rejects, repaired" in record.getMessage():
+                repaired.append(record.getMessage().split(":")[0].replace("link ", ""))
 
     scene_log = logging.getLogger("teledex_rt.robot.mujoco_scene")
     handler, propagate = _Meshes(), scene_log.propagate
@@ -471,6 +474,9 @@ def check_mujoco(config, findings: list[Finding]) -> None:
     finally:
         scene_log.removeHandler(handler)
         scene_log.propagate = propagate
+    if repaired:
+        findings.append(Finding("warning", f"inertias MuJoCo rejects (an eigenvalue <= 0) repaired for the scene: "
+                                           f"{', '.join(repaired)} (fix them in the model)"))
     if dropped:
         kinds = sorted({m.split("mesh ")[1].split(" and ")[0].rsplit(".", 1)[-1] for m in dropped if "mesh " in m})
         findings.append(Finding("warning", f"MuJoCo cannot read {len(dropped)} of the model's meshes ({', '.join(kinds)}"

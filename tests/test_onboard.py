@@ -117,3 +117,11 @@ def test_robot_check_reports_an_mjcfs_self_collisions_at_home(tmp_path):
     r = run("robot", "check", str(path), "--ee", "tool")
     line = next((x for x in r.stdout.splitlines() if "MuJoCo contacts at home" in x), "")
     assert "l1-l3" in line, r.stdout + r.stderr  # l3's box sits in l1's capsule
+
+
+def test_robot_check_repairs_inertias_mujoco_rejects():
+    """Tiago's URDF has inertias with non-positive eigenvalues: MuJoCo refused the model; the scene repairs
+    them, names the links, and loads."""
+    r = run("robot", "check", "erd:tiago_description/robots/tiago.urdf", "--ee", "arm_7_link")
+    assert "repaired for the scene: base_antenna_left_link" in r.stdout, r.stdout + r.stderr
+    assert "MuJoCo loads it and holds home" in r.stdout and "cannot load" not in r.stdout

@@ -25,7 +25,7 @@ MuJoCo cannot read (``.dae``...) is swapped for the STL of the same name in the
 model's ``collision`` mesh folder (``meshes/visual/link0.dae`` ->
 ``meshes/collision/link0.stl``), or next to it, or the link's own collision
 mesh, else that geom is dropped (logged); visual geoms are kept
-(``discardvisual="false"``), inertias fixed (``balanceinertia="true"``), static
+(``discardvisual="false"``), inertias fixed (``balanceinertia="true"``; one with an eigenvalue <= 0 made a small positive diagonal, logged), static
 bodies kept (``fusestatic="false"``, so frames like ``panda_hand_tcp`` exist);
 URDF ``effort`` limits become joint actuator-force limits [N m or N]; collision
 geoms of a link that has visual geoms are moved to group 3 (hidden in
@@ -158,6 +158,8 @@ def prepare_urdf(path: str) -> tuple[str, dict[str, float]]:
                     log.warning("link %s: MuJoCo cannot read the %s mesh %s and no STL/OBJ of that name was "
                                 "found: that %s geom is dropped", link.get("name"), kind, fn, kind)
                     link.remove(el)
+    for link in root.findall("link"):
+        _repair_inertia(link)
     efforts: dict[str, float] = {}
     for joint in root.findall("joint"):
         lim = joint.find("limit")
@@ -177,6 +179,31 @@ def prepare_urdf(path: str) -> tuple[str, dict[str, float]]:
     for k, v in _COMPILER.items():
         comp.set(k, v)
     return ET.tostring(root, encoding="unicode"), efforts
+
+
+def _repair_inertia(link) -> None:
+    """A URDF inertia MuJoCo rejects (an eigenvalue <= 0: Tiago's antenna links) made a small positive
+    diagonal, logged. ``balanceinertia`` repairs the triangle inequality only."""
+    el = link.find("inertial/inertia")
+    if el is None:
+        return
+    try:
+        v = {k: float(el.get(k, "0")) for k in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")}
+        mass = float(link.find("inertial/mass").get("value", "0")) if link.find("inertial/mass") is not None else 0.0
+    except ValueError:
+        return
+    I = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]], [v["ixz"], v["iyz"], v["izz"]]])
+    eig = np.linalg.eigvalsh(I) if np.all(np.isfinite(I)) else np.array([-1.0])
+    full = any(v[k] != 0.0 for k in ("ixy", "ixz", "iyz"))  # MuJoCo checks a full inertia's eigenvalues
+    if mass <= 0.0 or eig.min() > 1e-12 or (not full and eig.min() >= 0.0):
+        return
+    d = max(float(np.trace(I)) / 3.0, mass * 1e-4, 1e-6)  # a 1 cm radius of gyration at least
+    for k in ("ixx", "iyy", "izz"):
+        el.set(k, repr(d))
+    for k in ("ixy", "ixz", "iyz"):
+        el.set(k, "0")
+    log.warning("link %s: inertia with eigenvalues %s, which MuJoCo rejects, repaired to %.3g kg m^2 on the "
+                "diagonal", link.get("name"), np.round(eig, 9).tolist(), d)
 
 
 def _model_kind(path: str) -> str:
