@@ -79,7 +79,7 @@ class HandModel:
             if jn not in names:
                 raise ConfigError("model.joints", jn, f"a joint of {path}: {', '.join(names)}")
             if jn not in one_dof:
-                raise ConfigError("model.joints", jn, "a revolute or prismatic joint (1 DoF; continuous joints are not supported)")
+                raise ConfigError("model.joints", jn, "a revolute, continuous or prismatic joint (1 DoF)")
         mimic = urdf_mimic_tags(path) if spec.urdf_mimic else {}
         for ms in spec.mimic:
             for field, jn in ((f"model.mimic.{ms.joint}", ms.joint), (f"model.mimic.{ms.joint}.source", ms.source)):

@@ -151,7 +151,8 @@ class EpisodeLayout:
     """Shapes of one episode's datasets.
 
     Attributes:
-        n: Arm joints. m: hand joints (0: no hand). nq, nv: MuJoCo qpos / qvel sizes (0: no states).
+        n: Arm joints. m: hand joints (0: no hand). nq, nv: the simulator state's width as nq + nv (MuJoCo qpos /
+            qvel; the recorder gives the Robot's sim_state_size as nq; 0: no states).
         cameras: (name, height, width) of each recorded camera.
     """
 

@@ -291,17 +291,14 @@ class Recorder:
         self._episode_t0 = -np.inf
         self._images = 0
         self._failed = False
-        self._mj = hasattr(robot, "data") and hasattr(robot, "model")
 
     @property
     def recording(self) -> bool:
         return self.demo is not None and self.demo.episode is not None
 
     def _state(self) -> np.ndarray | None:
-        if not self._mj:
-            return None
-        d = self.robot.data
-        return np.concatenate([d.qpos, d.qvel])
+        """The robot's simulator state (MuJoCo qpos | qvel) through the Robot interface; None on a real arm."""
+        return self.robot.sim_state() if self.robot.sim_state_size else None
 
     def _act(self, t: float, action: str) -> None:
         if self.demo is None or self._failed:
@@ -418,11 +415,9 @@ class Recorder:
 
 def layout_for(pipeline: Pipeline, robot, settings: RecordSettings) -> EpisodeLayout:
     m = len(pipeline.hand.joint_names) if pipeline.hand is not None else 0
-    nq = nv = 0
-    if hasattr(robot, "model"):
-        nq, nv = int(robot.model.nq), int(robot.model.nv)
     cams = tuple((c, settings.cameras.height, settings.cameras.width) for c in settings.cameras.names)
-    return EpisodeLayout(n=pipeline.model.n, m=m, nq=nq, nv=nv, cameras=cams)
+    size = int(robot.sim_state_size)  # the states' width: nq + nv (stored as nq = size, nv = 0)
+    return EpisodeLayout(n=pipeline.model.n, m=m, nq=size, nv=0, cameras=cams)
 
 
 def run_offline(lines: Sequence[Line], pipeline: Pipeline, robot, recorder: Recorder, tail: float = 1.0,

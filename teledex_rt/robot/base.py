@@ -312,6 +312,14 @@ class Robot(abc.ABC):
         """Faults and counters (a simulated robot never faults)."""
         return Health()
 
+    #: length of :meth:`sim_state` (0: the robot has no simulator state)
+    sim_state_size: int = 0
+
+    def sim_state(self):
+        """The simulator's whole state (MuJoCo: qpos then qvel) for a recording's ``states``, or None
+        (a real robot: what it measures is in :meth:`read_state`)."""
+        return None
+
     def recover(self) -> None:
         """Clear a recoverable fault and accept commands again from the measured state.
 

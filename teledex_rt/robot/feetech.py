@@ -372,13 +372,20 @@ class SO101Robot(Robot):
             self._port = None
             raise
 
+    #: pings per servo at connect before it counts as silent (a lost packet on a busy USB adapter or a
+    #: loaded host is not a missing servo; LeRobot retries the same way)
+    PING_TRIES = 3
+
     def _check_bus(self) -> None:
         for i, sid in enumerate(self._ids):
-            try:
-                model, res, err = self._ph.ping(self._port, sid)
-            except Exception as exc:
-                raise self._lost(exc) from None
-            why = self._check(self._motor(i), res, err)
+            for _ in range(self.PING_TRIES):
+                try:
+                    model, res, err = self._ph.ping(self._port, sid)
+                except Exception as exc:
+                    raise self._lost(exc) from None
+                why = self._check(self._motor(i), res, err)
+                if not why:
+                    break
             if why:
                 raise RobotError(f"SO-101 at {self.port}: {why} (wiring, power, or the calibration's ids)")
             if model != MODEL_STS3215:

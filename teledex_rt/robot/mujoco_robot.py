@@ -184,6 +184,16 @@ class MujocoRobot(Robot):
                 self._renderer = None
         self._data = None
 
+    @property
+    def sim_state_size(self) -> int:
+        return int(self._model.nq + self._model.nv)
+
+    def sim_state(self):
+        """MuJoCo's qpos then qvel (a copy)."""
+        import numpy as np
+
+        return np.concatenate([self._data.qpos, self._data.qvel])
+
     def _read_state(self) -> RobotState:
         d = self._data
         return RobotState(t=d.time, q=d.qpos[self._qadr], dq=d.qvel[self._vadr])
