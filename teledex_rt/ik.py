@@ -642,11 +642,9 @@ class DiffIK:
         self._qp_soft.settings.max_iter = 1000
         self._qp_soft.settings.verbose = False
         self._eye = _readonly(np.eye(n))
-        #: the QP's objectives; assign a new tuple to change them (the step composes what is here)
-        self.tasks: tuple[Task, ...] = (self.frame_task, self.posture_task)
-        #: its hard limits; assign a new tuple to add one (a box on dq: its G None); the built-in ones stay
-        self.limits: tuple[Limit, ...] = (*self.box_limits, self.workspace)
-        self._composed = None
+        self._tasks: tuple[Task, ...] = (self.frame_task, self.posture_task)
+        self._limits: tuple[Limit, ...] = (*self.box_limits, self.workspace)
+        self._compose()
         self.failures = 0
         self.soft_solves = 0
         self.solves = 0
@@ -683,8 +681,40 @@ class DiffIK:
         """The joint acceleration [rad/s^2] that brought the previous step to ``dq`` (None after reset)."""
         return None if self._dq_prev is None else (dq - self._dq_prev) * (1.0 / self.dt)
 
+    @property
+    def tasks(self) -> tuple[Task, ...]:
+        """The QP's objectives. Assign a new tuple to change them (checked then, not in the step):
+        ``ik.tasks = (*ik.tasks, MyTask())``."""
+        return self._tasks
+
+    @tasks.setter
+    def tasks(self, value) -> None:
+        old = self._tasks
+        self._tasks = tuple(value)
+        try:
+            self._compose()
+        except BaseException:
+            self._tasks = old
+            raise
+
+    @property
+    def limits(self) -> tuple[Limit, ...]:
+        """Its hard limits. Assign a new tuple to add one (a box on dq: its G None); the built-in ones
+        (the robot's own joint limits and the workspace) cannot be removed."""
+        return self._limits
+
+    @limits.setter
+    def limits(self, value) -> None:
+        old = self._limits
+        self._limits = tuple(value)
+        try:
+            self._compose()
+        except BaseException:
+            self._limits = old
+            raise
+
     def _compose(self) -> None:
-        """What the step assembles, from :attr:`tasks` and :attr:`limits` (once per change of either)."""
+        """What the step assembles, from :attr:`tasks` and :attr:`limits` (at each assignment of either)."""
         for t in self.tasks:
             if not isinstance(t, Task):
                 from .errors import ConfigError
@@ -692,7 +722,7 @@ class DiffIK:
                 raise ConfigError("DiffIK.tasks", t, "Task objects (compute_qp_objective)")
         builtin = (*self.box_limits, self.workspace)
         for lim in builtin:
-            if lim not in self.limits:
+            if not any(lim is x for x in self.limits):
                 from .errors import ConfigError
 
                 raise ConfigError("DiffIK.limits", type(lim).__name__, "every built-in limit kept (the robot's own "
@@ -709,7 +739,6 @@ class DiffIK:
         self._extra_limits = extra_limits
         self._w6 = None if self.frame_task in self.tasks else _readonly(np.zeros(6))
         self._wp = None if self.posture_task in self.tasks else _readonly(np.zeros(self.model.n))
-        self._composed = (self.tasks, self.limits)
 
     def _extras(self, configuration: Configuration, tracking: bool) -> None:
         """The other tasks' objectives and the other limits' boxes, into the assembled QP."""
@@ -759,8 +788,6 @@ class DiffIK:
             d = self.model.acceleration * self.dt * self.hold_deceleration
             lb = np.minimum(np.maximum(lb, configuration.dq - d), ub)
             ub = np.maximum(np.minimum(ub, configuration.dq + d), lb)
-        if self._composed is None or self._composed[0] is not self.tasks or self._composed[1] is not self.limits:
-            self._compose()
         for lim in self._extra_limits:
             ineq = lim.compute_qp_inequalities(configuration, self.dt)
             lo, hi = np.maximum(lb, ineq.lower), np.minimum(ub, ineq.upper)
@@ -775,8 +802,6 @@ class DiffIK:
     def _assemble_at(self, q: np.ndarray, dq: np.ndarray, ee: EEKinematics, tracking: bool,
                      ddq: np.ndarray | None) -> None:
         # the tasks' fields read directly (same module): their properties cost ~50 ns each here
-        if self._composed is None or self._composed[0] is not self.tasks or self._composed[1] is not self.limits:
-            self._compose()
         ft, pt = self.frame_task, self.posture_task
         rot_err = pin.log3(ft._R.dot(ee.rotation.T)) if tracking else self._zero3  # .dot: 0.4 us less than @
         dv_lo, dv_hi = self.box_limits[1].window(ddq, self.dt)

@@ -223,7 +223,7 @@ def _write(tmp_path, base: str, replace: tuple[str, str]) -> str:
     ('qp_solver = "daqp"', 'qp_solver = "osqp"', "retarget.qp_solver", "proxsuite"),
     ("[lost]", "[lost]\nhld = 1.0", "lost.hld", "hold"),
     ('parent = "palm_link"', 'parent = "palm"', "frames.wrist.parent", "palm_link"),
-    ('base_frame = "palm_link"', 'base_frame = "link_1.0"', "model.base_frame", "does not move"),
+    ('base_frame = "palm_link"', 'base_frame = "link_1.0"', "model.base_frame", "no commanded joint moves"),
     ("home = [0.0, 0.0, 0.0, 0.0,", "home = [9.0, 0.0, 0.0, 0.0,", "model.home", "joint_0.0"),
 ])
 def test_config_errors_name_the_field_value_and_allowed(tmp_path, old, new, field, hint):

@@ -200,3 +200,28 @@ def test_cli_writes_the_joints(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "wrist frame" in text and "limit violations 0" in text
     assert cli_main(["retarget", str(tmp_path / "missing.npy")]) == 2
+
+
+def test_a_hand_inside_an_arms_urdf_retargets_as_the_hand_alone(tmp_path, runs):
+    """The hand need not be the URDF's root: in one URDF of the xArm7 with the Allegro on its flange, the
+    palm (moved only by the arm's joints, held) is the base frame, and the fingers come out exactly as from
+    the hand's own URDF. A base frame a commanded joint moves is refused, naming the joint."""
+    from teledex_rt.errors import ConfigError
+    from teledex_rt.models import compose_urdf, find_model
+    from teledex_rt.paths import resource_dir
+
+    arm = find_model("erd:xarm_description/urdf/xarm7.urdf")
+    hand = find_model("erd:allegro_hand_description/urdf/allegro_right_hand.urdf")
+    both = compose_urdf(arm, hand, "link_eef", (0.0, 0.0, 0.095), name="xarm7_allegro_test")
+    text = (resource_dir("controllers") / "hands" / "allegro_right.toml").read_text()
+    text = text.replace('source = "erd:allegro_hand_description/urdf/allegro_right_hand.urdf"', f'source = "{both}"')
+    cfg = tmp_path / "allegro_on_xarm.toml"
+    cfg.write_text(text)
+    inside = Retargeter.from_config(str(cfg))
+    seq, res, _ = runs["world"]
+    inside.reset()
+    for p, r in zip(seq[:120], res[:120]):
+        np.testing.assert_allclose(inside.step(p, frame="world").q, r.q, atol=1e-9)
+    cfg.write_text(text.replace('base_frame = "palm_link"', 'base_frame = "link_15.0_tip"'))
+    with pytest.raises(ConfigError, match="it moves with joint_1[45]"):
+        Retargeter.from_config(str(cfg))

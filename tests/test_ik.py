@@ -474,9 +474,11 @@ def test_a_new_task_kind_changes_what_step_does_and_equals_its_definition():
     _assert_same_qp(ik.compiled_problem(c), ik.problem(c), "with the new limit")
     r = ik.step(q, dq)
     assert np.all(np.abs(r.dq) <= 0.1 * model.velocity + 1e-9) and np.abs(r.dq).max() > 0
-    ik.limits = ik.limits[:3]  # the workspace removed: refused, naming it
     with pytest.raises(ConfigError, match="every built-in limit kept"):
-        ik.step(q, dq)
+        ik.limits = ik.limits[:3]  # the workspace removed: refused where it is assigned, never in a step
+    assert len(ik.limits) == 5  # unchanged
+    with pytest.raises(ConfigError, match="Task objects"):
+        ik.tasks = (*ik.tasks, "not a task")
 
 
 def test_task_weights_and_gains_are_checked_at_construction():

@@ -49,7 +49,8 @@ class HandModelSpec:
 
     source: str  #: path, package://..., or "erd:<robot>_description/urdf/<file>.urdf"
     base_dir: str  #: folder relative paths are resolved against (the hand file's)
-    base_frame: str  #: frame the vectors are expressed in ("" = the model's root); must not move
+    base_frame: str  #: frame the vectors are expressed in ("" = the model's root); no commanded joint may move it
+    #: (in a URDF of an arm and its hand, the palm: the arm's joints are held at model.locked, default 0)
     joints: tuple[str, ...]  #: commanded (independent) joints, in output order
     home: np.ndarray | None  #: open pose [rad]: start, and where a lost hand opens to (None: 0 clipped)
     locked: dict  #: values [rad or m] of URDF joints neither commanded nor mimic (default 0 clipped)

@@ -196,14 +196,22 @@ class HandModel:
                               f"inside the limits (joint {self.joint_names[j]}: [{lo[j]:.4f}, {hi[j]:.4f}] rad)")
         self.home = _readonly(np.array(home, dtype=float))
 
-        # ---- base frame (must be fixed to the universe)
+        # ---- base frame: fixed to the universe, or a subtree's root whose ancestors are all held (a hand
+        # inside an arm's URDF: the arm's joints are locked, so the palm does not move either)
         self._R_base_T = None
         self._t_base = None
         if spec.base_frame:
             fb = find_frame(model, spec.base_frame, "model.base_frame")
-            if model.frames[fb].parentJoint != 0:
+            j, moving = model.frames[fb].parentJoint, []
+            while j > 0:
+                jn = model.names[j]
+                if jn in col or jn in self.mimic:
+                    moving.append(jn)
+                j = model.parents[j]
+            if moving:
                 raise ConfigError("model.base_frame", spec.base_frame,
-                                  "a frame that does not move with the joints (the palm or the root link)")
+                                  "a frame no commanded joint moves (the palm, or the root link); "
+                                  f"it moves with {', '.join(moving)}")
             pin.framesForwardKinematics(model, self.data, self._base)
             M = self.data.oMf[fb]
             if not M.isIdentity(1e-12):
