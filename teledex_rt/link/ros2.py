@@ -142,8 +142,11 @@ class Ros2Publisher:
     def tick(self, tick, q_measured=None, dq_measured=None) -> None:
         """Hand over one tick (and the robot's measured joints [rad], [rad/s], if any). Cheap: the latest
         tick replaces one not yet published."""
+        # copies: a driver may reuse its state arrays for the next cycle while this thread encodes them
+        qm = None if q_measured is None else np.array(q_measured, dtype=float)
+        dqm = None if dq_measured is None else np.array(dq_measured, dtype=float)
         with self._cv:
-            self._slot = (time.time_ns(), tick, q_measured, dq_measured)
+            self._slot = (time.time_ns(), tick, qm, dqm)
             self._cv.notify()
 
     # ---- the publishing thread ---------------------------------------------------------------------
