@@ -258,14 +258,18 @@ def _compile(spec, path: str):
 # ---- geometry helpers -------------------------------------------------------------------------
 
 
-def _robot_points(m, d, roots: set[int]) -> np.ndarray:
-    """World corners [m], shape (k, 3), of the bounding boxes of the geoms of the trees rooted at ``roots``."""
+def _robot_points(m, d, roots: set[int], moving_only: bool = False) -> np.ndarray:
+    """World corners [m], shape (k, 3), of the bounding boxes of the geoms of the trees rooted at ``roots``
+    (``moving_only``: not of the root bodies themselves, which are welded to the world)."""
     import mujoco
 
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
     pts = []
     for g in range(m.ngeom):
-        if m.body_rootid[m.geom_bodyid[g]] not in roots or m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE:
+        b = m.geom_bodyid[g]
+        if m.body_rootid[b] not in roots or m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE:
+            continue
+        if moving_only and m.body_parentid[b] == 0:
             continue
         aabb = m.geom_aabb[g]
         corners = aabb[:3] + signs * aabb[3:]
@@ -350,8 +354,8 @@ def build_scene(
             (added to the model's own joint damping).
         marker: Add the ``target`` mocap body.
         floor: Add the floor plane.
-        floor_height: Its height [m] (world = the model's root). None: z = 0, unless a part of the robot
-            is more than 2 cm lower at home (a humanoid's legs under a pelvis root): then 1 cm under it.
+        floor_height: Its height [m] (world = the model's root). None: z = 0, unless a moving part of the
+            robot is more than 2 cm lower at home (a humanoid's legs under a pelvis root): then 1 cm under it.
         cameras: Add the ``scene`` camera.
         armature: Reflected motor inertia to set on the commanded joints
             [kg m^2 or kg], one or one per joint; None keeps the model's. A stiff
@@ -531,11 +535,12 @@ def build_scene(
         tile = max(0.1, round(radius, 1))
         mat.texrepeat = [1.0 / tile, 1.0 / tile]
         z = floor_height
-        if z is None:
-            z = 0.0 if lo[2] > -0.02 else float(lo[2]) - 0.01
+        if z is None:  # the root's own geoms do not count: welded to the world, MuJoCo never collides them with it
+            low = float(_robot_points(m0, d0, roots, moving_only=True)[:, 2].min())
+            z = 0.0 if low > -0.02 else low - 0.01
             if z < 0.0:
                 log.info("the robot reaches %.3f m below its root at home: the floor is put under it, at z = %.3f m "
-                         "([sim] floor_height sets it)", -lo[2], z)
+                         "([sim] floor_height sets it)", -low, z)
         wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[size, size, 0.05], material="teledex_floor",
                     pos=[0.0, 0.0, z])
     tip = _chain_tip(m0, int(m0.jnt_bodyid[jids[-1]]))
