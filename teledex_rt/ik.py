@@ -689,12 +689,16 @@ class DiffIK:
 
     @tasks.setter
     def tasks(self, value) -> None:
-        old = self._tasks
-        self._tasks = tuple(value)
+        self._replace("_tasks", value)
+
+    def _replace(self, attr: str, value) -> None:
+        """Set ``attr`` to ``tuple(value)`` and compose; a definition error leaves it as it was."""
+        old = getattr(self, attr)
+        setattr(self, attr, tuple(value))
         try:
             self._compose()
         except BaseException:
-            self._tasks = old
+            setattr(self, attr, old)
             raise
 
     @property
@@ -705,13 +709,7 @@ class DiffIK:
 
     @limits.setter
     def limits(self, value) -> None:
-        old = self._limits
-        self._limits = tuple(value)
-        try:
-            self._compose()
-        except BaseException:
-            self._limits = old
-            raise
+        self._replace("_limits", value)
 
     def _compose(self) -> None:
         """What the step assembles, from :attr:`tasks` and :attr:`limits` (at each assignment of either)."""
