@@ -38,11 +38,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def _start(q=franka_sim.READY, **kw):
+    """franky-sim on the next free loopback address (one held by a stray simulator is skipped)."""
+    for _ in range(5):
+        host = next(_hosts)
+        try:
+            return host, franka_sim.start(host, q, **kw)
+        except RuntimeError as exc:
+            if "Could not find available hostname" not in str(exc):
+                raise
+    raise RuntimeError("no free loopback address for franky-sim in 5 tries")
+
+
 @pytest.fixture
 def sim():
     """A fresh franky-sim FR3 at the ready pose on its own loopback address; yields (host, process)."""
-    host = next(_hosts)
-    proc = franka_sim.start(host)
+    host, proc = _start()
     yield host, proc
     proc.kill()
     proc.wait()
@@ -161,10 +172,9 @@ def test_an_unreachable_robot_is_one_line_and_no_wait():
 
 
 def test_a_robot_outside_the_controller_limits_is_refused_and_not_moved(tmp_path):
-    host = next(_hosts)
     q = list(franka_sim.READY)
     q[3] = -0.12  # joint 4 beyond the FR3's -0.1518 (and fr3.toml's margin)
-    proc_sim = franka_sim.start(host, tuple(q))
+    host, proc_sim = _start(tuple(q))
     try:
         r = subprocess.run(CLI + ["run", "--robot", "fr3", "--host", host, "--realtime", "ignore", "--no-qr",
                                   "--out", str(tmp_path / "t.jsonl")], capture_output=True, text=True, timeout=60)
@@ -291,9 +301,8 @@ def test_a_reflex_holds_with_the_reason_and_a_press_recovers(fr3, tmp_path):
     """The robot aborts the motion (a reflex: franky-sim injects libfranka's 'aborted by reflex' reply):
     the run holds with the reason and sends nothing; release + press recovers without moving; the next
     press moves again."""
-    host = next(_hosts)
     flag = tmp_path / "reflex"
-    sim_proc = franka_sim.start(host, reflex_file=str(flag))
+    host, sim_proc = _start(reflex_file=str(flag))
     port = free_port()
     out = tmp_path / "ticks.jsonl"
     proc = run_cli(host, "--out", str(out), "--duration", "9", port=port)
