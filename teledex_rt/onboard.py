@@ -235,9 +235,12 @@ def inspect_model(source: str, ee: str = "", base: str = "") -> ModelReport:
     names = [model.names[i] for i in range(1, model.njoints)]
     for jn in names:
         jm = model.joints[model.getJointId(jn)]
-        if jm.nq > 2:  # a free flyer or a planar root
-            findings.append(Finding("error", f"joint {jn} is a floating root ({jm.shortname()}): teledex-rt drives "
+        kind = jm.shortname()
+        if kind in ("JointModelFreeFlyer", "JointModelPlanar"):  # a floating root
+            findings.append(Finding("error", f"joint {jn} is a floating root ({kind}): teledex-rt drives "
                                              "fixed-base arms; remove the free joint or weld the root to the world"))
+        elif jm.nq > 2:  # a ball joint: not controllable here
+            findings.append(Finding("warning", f"joint {jn} is a {kind} (several DoF): held, never controlled"))
     bodies = [i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY]
     base_id = _frame_id(model, base, "--base") if base else bodies[0]
     ee_id = _frame_id(model, ee, "--ee") if ee else _default_ee(model)

@@ -125,3 +125,11 @@ def test_robot_check_repairs_inertias_mujoco_rejects():
     r = run("robot", "check", "erd:tiago_description/robots/tiago.urdf", "--ee", "arm_7_link")
     assert "repaired for the scene: base_antenna_left_link" in r.stdout, r.stdout + r.stderr
     assert "MuJoCo loads it and holds home" in r.stdout and "cannot load" not in r.stdout
+
+
+def test_robot_check_refuses_a_floating_root(tmp_path):
+    """An MJCF whose base has a free joint is not a fixed-base arm: an error, exit 1."""
+    path = tmp_path / "floating.xml"
+    path.write_text(MJCF.replace('<body name="base">', '<body name="base"><freejoint name="float"/>'))
+    r = run("robot", "check", str(path), "--ee", "tool")
+    assert r.returncode == 1 and "joint float is a floating root (JointModelFreeFlyer)" in r.stdout, r.stdout + r.stderr
