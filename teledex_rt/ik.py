@@ -726,7 +726,7 @@ class DiffIK:
                 raise ConfigError("DiffIK.limits", type(lim).__name__, "every built-in limit kept (the robot's own "
                                   "position, velocity, acceleration limits and the workspace): add, do not remove")
         extra_limits = tuple(x for x in self.limits if x not in builtin)
-        home = self.configuration(self.model.home, np.zeros(self.model.n))
+        home = self.configuration(self.model.home, np.zeros(self.model.n)) if extra_limits else None
         for lim in extra_limits:
             if not isinstance(lim, Limit) or lim.compute_qp_inequalities(home, self.dt).G is not None:
                 from .errors import ConfigError

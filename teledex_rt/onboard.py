@@ -102,12 +102,6 @@ class ModelReport:
 
 
 # ------------------------------------------------------------------------------------------ the model
-def _frame_id(model, name: str, fieldname: str) -> int:
-    from .models import find_frame
-
-    return find_frame(model, name, fieldname)
-
-
 def _depth(model, j: int) -> int:
     d = 0
     while j > 0:
@@ -227,7 +221,7 @@ def inspect_model(source: str, ee: str = "", base: str = "") -> ModelReport:
     """
     import pinocchio as pin
 
-    from .models import find_model, load_pinocchio
+    from .models import find_frame, find_model, load_pinocchio
 
     path = find_model(source)
     model = load_pinocchio(path)
@@ -242,8 +236,8 @@ def inspect_model(source: str, ee: str = "", base: str = "") -> ModelReport:
         elif jm.nq > 2:  # a ball joint: not controllable here
             findings.append(Finding("warning", f"joint {jn} is a {kind} (several DoF): held, never controlled"))
     bodies = [i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY]
-    base_id = _frame_id(model, base, "--base") if base else bodies[0]
-    ee_id = _frame_id(model, ee, "--ee") if ee else _default_ee(model)
+    base_id = find_frame(model, base, "--base") if base else bodies[0]
+    ee_id = find_frame(model, ee, "--ee") if ee else _default_ee(model)
     if not ee:
         findings.append(Finding("note", f"EE frame: {model.frames[ee_id].name} (the deepest link; --ee FRAME "
                                         "to choose another)"))

@@ -38,6 +38,7 @@ check them as a ROS 2 subscriber would read them on a real Zenoh session, the CD
 
 from __future__ import annotations
 
+import functools
 import logging
 import re
 import secrets
@@ -70,7 +71,9 @@ def check_namespace(ns: str) -> str:
     return s
 
 
+@functools.lru_cache(maxsize=1)
 def _typestore():
+    """rosbags' ROS 2 Jazzy type store (built once: ~0.1 s)."""
     try:
         from rosbags.typesys import Stores, get_typestore
     except ImportError as exc:

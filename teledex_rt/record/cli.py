@@ -189,13 +189,11 @@ def cmd_record(args: argparse.Namespace) -> int:
         _say(web_text(link, args.host))
     notify = StateNotifier(link) if link is not None else (lambda tick: None)
 
+    record_tick = _recording_tick(rec, feed, robot, loop)
+
     def on_tick(tick):
         notify(tick)
-        rec.on_tick(tick, feed.lines, feed.items)
-        if tick.target_pos is not None and hasattr(robot, "set_target"):  # MuJoCo's target marker
-            robot.set_target(tick.target_pos, tick.ee_quat)
-        if rec.quit.is_set():
-            loop.stop_event.set()
+        record_tick(tick)
 
     try:
         loop.run(duration=args.duration or None, on_tick=on_tick)
@@ -212,6 +210,20 @@ def cmd_record(args: argparse.Namespace) -> int:
         robot.disconnect()
     _say(summary.text() + f" -> {args.out}")
     return 0 if not summary.error else 1
+
+
+def _recording_tick(rec, feed, robot, loop):
+    """The live loop's ``on_tick`` for one recorded robot: record the tick with the lines and items fed
+    before it, move MuJoCo's target marker, stop the loop when the recorder quits."""
+
+    def on_tick(tick):
+        rec.on_tick(tick, feed.lines, feed.items)
+        if tick.target_pos is not None and hasattr(robot, "set_target"):  # the marker only: no physics
+            robot.set_target(tick.target_pos, tick.ee_quat)
+        if rec.quit.is_set():
+            loop.stop_event.set()
+
+    return on_tick
 
 
 def _record_robots(args: argparse.Namespace, sources: list[str], robots: list[str], script) -> int:
@@ -297,17 +309,9 @@ def _record_robots(args: argparse.Namespace, sources: list[str], robots: list[st
     signal.signal(signal.SIGTERM, stop_all)
 
     def drive(st: dict) -> None:
-        rec, feed, robot, loop = st["rec"], st["feed"], st["robot"], st["loop"]
-
-        def on_tick(tick):
-            rec.on_tick(tick, feed.lines, feed.items)
-            if tick.target_pos is not None and hasattr(robot, "set_target"):
-                robot.set_target(tick.target_pos, tick.ee_quat)
-            if rec.quit.is_set():  # this robot's operator quit (or its recording failed): the others go on
-                loop.stop_event.set()
-
-        try:
-            loop.run(duration=args.duration or None, on_tick=on_tick)
+        loop = st["loop"]
+        try:  # this robot's operator quits (or its recording fails): this loop stops, the others go on
+            loop.run(duration=args.duration or None, on_tick=_recording_tick(st["rec"], st["feed"], st["robot"], loop))
         except BaseException as exc:  # noqa: BLE001 - reported after every robot stopped
             st["error"] = exc
             stop_all()

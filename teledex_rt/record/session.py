@@ -128,13 +128,17 @@ class RecordingFeed(LinkFeed):
 
     # capture interface (link thread)
     def frame(self, t: float, text, message) -> None:
-        obj = frame_line(t, text, message)
+        self._pend_frame(t, frame_line(t, text, message))
+        if self._writer is not None:
+            self._writer.frame(t, text, message)
+
+    def _pend_frame(self, t: float, obj: dict) -> None:
+        """A frame's line waits for the next accepted item; past MAX_PENDING_FRAMES the oldest frame
+        line goes (events stay)."""
         self._pending.append((t, _text(obj)))
         self._pending_frames += 1
         if self._pending_frames > MAX_PENDING_FRAMES:
             self._prune()
-        if self._writer is not None:
-            self._writer.frame(t, text, message)
 
     def _prune(self) -> None:
         """The oldest frame line goes (events stay)."""
@@ -147,10 +151,7 @@ class RecordingFeed(LinkFeed):
 
     def skipped(self, t: float, reason: str) -> None:
         """A frame the link dropped unread (a flood): its line, as the capture writes it."""
-        self._pending.append((t, _text({"t": t, "skipped": reason})))
-        self._pending_frames += 1
-        if self._pending_frames > MAX_PENDING_FRAMES:
-            self._prune()
+        self._pend_frame(t, {"t": t, "skipped": reason})
         if self._writer is not None:
             self._writer.skipped(t, reason)
 
