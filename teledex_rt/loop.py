@@ -40,8 +40,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from .link.server import LinkListener
-from .link.trace import LinkEvent
-from .link.wire import Sample
+from .types import LinkEvent, Sample
 from .pipeline import Pipeline, Tick
 
 log = logging.getLogger(__name__)

@@ -27,10 +27,9 @@ from .config import ControllerConfig
 from .errors import ConfigError
 from .filter import FilterConfig, FilterStatus, PoseFilter
 from .ik import DiffIK, IKStatus, KinematicModel
-from .link.trace import LinkEvent
-from .link.wire import Sample
 from .mapping import Mapping
 from .trajectory import CartesianTrajectory, TrajectoryStatus
+from .types import LinkEvent, Sample
 
 log = logging.getLogger(__name__)
 

@@ -33,7 +33,8 @@ import numpy as np
 from .errors import ConfigError
 from .link.net import pairing_address, qr_text
 from .link.server import LinkConfig, LinkListener, LinkServer, LinkStatus
-from .link.wire import Sample, WireLimits
+from .link.wire import WireLimits
+from .types import Sample
 
 log = logging.getLogger(__name__)
 

@@ -20,9 +20,17 @@ def _loaded(code: str, names) -> list:
 
 @pytest.mark.parametrize("module", ["teledex_rt", "teledex_rt.ik", "teledex_rt.filter", "teledex_rt.trajectory",
                                     "teledex_rt.mapping", "teledex_rt.hand", "teledex_rt.hand.retarget",
-                                    "teledex_rt.pipeline", "teledex_rt.link.wire", "teledex_rt.link.trace"])
+                                    "teledex_rt.pipeline", "teledex_rt.types", "teledex_rt.link.wire",
+                                    "teledex_rt.link.trace"])
 def test_a_stage_loads_no_network_no_mujoco_no_hdf5(module):
     assert _loaded(f"import {module}", HEAVY_FOR_STAGES) == []
+
+
+@pytest.mark.parametrize("module", ["teledex_rt.pipeline", "teledex_rt.ik", "teledex_rt.filter", "teledex_rt.trajectory",
+                                    "teledex_rt.mapping", "teledex_rt.hand", "teledex_rt.types"])
+def test_the_stages_and_the_pipeline_do_not_import_the_link(module):
+    """Sample and LinkEvent are neutral types (teledex_rt.types): the pipeline takes them without the link."""
+    assert _loaded(f"import {module}", ("teledex_rt.link", "teledex_rt.link.wire", "teledex_rt.link.trace")) == []
 
 
 def test_the_cli_parser_loads_no_heavy_library():

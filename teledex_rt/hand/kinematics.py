@@ -18,14 +18,10 @@ import pinocchio as pin
 
 from ..errors import ConfigError
 from ..models import ModelError, find_frame, find_model, load_pinocchio
+from ..types import readonly as _readonly
 from .config import HandConfig
 
 log = logging.getLogger(__name__)
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a.flags.writeable = False
-    return a
 
 
 def urdf_mimic_tags(path: str) -> dict[str, tuple[str, float, float]]:

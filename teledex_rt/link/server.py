@@ -32,7 +32,8 @@ from websockets.exceptions import ConnectionClosed
 from ..errors import ConfigError, LinkError, PortInUseError
 from .net import port_holder
 from .trace import TraceWriter
-from .wire import DropCounter, DropReason, FrameParser, Sample, WireLimits, _check_range
+from ..types import Sample
+from .wire import DropCounter, DropReason, FrameParser, WireLimits, _check_range
 
 log = logging.getLogger(__name__)
 

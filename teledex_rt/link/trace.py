@@ -23,34 +23,15 @@ import logging
 import math
 import os
 import threading
-from dataclasses import dataclass
 from typing import IO, Iterable, Iterator
 
 from ..errors import TraceError
-from .wire import MAX_NESTING, DropCounter, DropReason, FrameParser, Sample, WireLimits, decode_json
+from ..types import LinkEvent, Sample  # noqa: F401  (LinkEvent re-exported)
+from .wire import MAX_NESTING, DropCounter, DropReason, FrameParser, WireLimits, decode_json
 
 log = logging.getLogger(__name__)
 
 RAW_KEEP = 4096  #: characters of a non-JSON frame kept in a trace
-
-
-@dataclass(frozen=True)
-class LinkEvent:
-    """A connection event of the controlling phone.
-
-    Attributes:
-        t: Time [s] on the link clock.
-        kind: ``"connect"`` or ``"disconnect"``.
-        peer: ``"ip:port"`` of the phone.
-        conn: Connection number (as in :attr:`Sample.conn`).
-        code: WebSocket close code of a disconnect (None if unknown).
-    """
-
-    t: float
-    kind: str
-    peer: str
-    conn: int
-    code: int | None = None
 
 
 class TraceWriter:

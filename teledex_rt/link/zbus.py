@@ -43,7 +43,8 @@ import threading
 import time
 from typing import Callable
 
-from .trace import LineReader, LinkEvent
+from ..types import LinkEvent
+from .trace import LineReader
 from .wire import MAX_NESTING, DropCounter, WireLimits, decode_json
 
 log = logging.getLogger(__name__)

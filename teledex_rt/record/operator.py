@@ -15,7 +15,7 @@ import select
 import sys
 import threading
 
-from ..link.wire import Sample
+from ..types import Sample
 from .settings import INPUTS, Binding, ButtonSettings
 
 log = logging.getLogger(__name__)

@@ -28,8 +28,9 @@ import numpy as np
 
 from .. import __version__ as _version
 from ..link.server import LinkConfig, LinkServer
-from ..link.trace import RAW_KEEP, LinkEvent, TraceWriter, line_items
-from ..link.wire import MAX_NESTING, Sample, WireLimits, decode_json
+from ..link.trace import RAW_KEEP, TraceWriter, line_items
+from ..link.wire import MAX_NESTING, WireLimits, decode_json
+from ..types import LinkEvent, Sample
 from ..loop import LinkFeed
 from ..pipeline import Pipeline, Tick
 from .episodes import DemoFile, EpisodeLayout, RecordingError, TickRecord, sha256_file
