@@ -82,17 +82,16 @@ class DemoSummary:
 def run_link_demo(out_dir: str = "demo-out", speed: float = 1.0, render: bool = True,
                   trace: str | None = None) -> DemoSummary:
     """Run the demo; see the module docstring. ``speed`` scales playback of the trace."""
-    import mujoco
-
     from .handlers.mujoco import MujocoHandler
     from .link.phone import play_trace
     from .link.synth import bundled_trace
+    from .robot.render import MjcfScene
     from .session import Session
 
     trace = trace or bundled_trace()
     os.makedirs(out_dir, exist_ok=True)
-    model = mujoco.MjModel.from_xml_string(SCENE)
-    data = mujoco.MjData(model)
+    scene = MjcfScene(SCENE)
+    model, data = scene.model, scene.data
     lock = threading.Lock()
     session = Session(port=0, host="127.0.0.1", show_qr=False)
     handler = MujocoHandler(model, data, lock=lock)
@@ -112,7 +111,7 @@ def run_link_demo(out_dir: str = "demo-out", speed: float = 1.0, render: bool = 
     t0 = time.perf_counter()
     while player.is_alive() or time.perf_counter() - t0 < 0.3:
         with lock:
-            mujoco.mj_step(model, data)
+            scene.step()
             body = data.mocap_pos[body_id].copy()
         now = time.perf_counter() - t0
         if now >= next_rec:
@@ -157,7 +156,7 @@ def run_link_demo(out_dir: str = "demo-out", speed: float = 1.0, render: bool = 
         summary.max_step = float(np.linalg.norm(np.diff(body, axis=0), axis=1).max())
     summary.files.append(_plot(os.path.join(out_dir, "demo_link.png"), t, body, phone, stale))
     if render:
-        summary.files.append(_render(os.path.join(out_dir, "demo_scene.png"), model, data))
+        summary.files.append(_render(os.path.join(out_dir, "demo_scene.png"), scene))
     return summary
 
 
@@ -185,19 +184,14 @@ def _plot(path: str, t: np.ndarray, body: np.ndarray, phone: np.ndarray, stale: 
     return path
 
 
-def _render(path: str, model, data) -> str:
-    import mujoco
+def _render(path: str, scene) -> str:
+    """A 640 x 480 PNG of the link demo's :class:`~teledex_rt.robot.render.MjcfScene` as it stands, at ``path``."""
     from PIL import Image
 
-    mujoco.mj_forward(model, data)
-    with mujoco.Renderer(model, 480, 640) as r:
-        cam = mujoco.MjvCamera()
-        cam.lookat[:] = [0.0, 0.0, 0.95]
-        cam.distance = 1.6
-        cam.azimuth = 135
-        cam.elevation = -25
-        r.update_scene(data, camera=cam)
-        Image.fromarray(r.render()).save(path)
+    from .robot.render import FreeCamera
+
+    camera = FreeCamera(lookat=(0.0, 0.0, 0.95), distance=1.6, azimuth=135.0, elevation=-25.0)
+    Image.fromarray(scene.render(camera, width=640, height=480)).save(path)
     return path
 
 

@@ -480,20 +480,14 @@ def check_mujoco(config, findings: list[Finding]) -> None:
                                            "; it reads STL, OBJ, MSH) and no STL of the same name exists: those geoms "
                                            "are left out of the scene (invisible, no collisions); convert them to STL"))
     try:
-        import mujoco
+        from .robot.mujoco_robot import scene_contacts
 
-        m, d = robot.model, robot.data
-        mujoco.mj_forward(m, d)
-        fid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-        if fid >= 0 and m.geom_pos[fid][2] < 0.0:
-            findings.append(Finding("note", f"a part of the robot is {-m.geom_pos[fid][2]:.2f} m below its root at home "
+        scene = scene_contacts(robot)
+        if scene.floor_z is not None and scene.floor_z < 0.0:
+            findings.append(Finding("note", f"a part of the robot is {-scene.floor_z:.2f} m below its root at home "
                                             "(a humanoid's legs): MuJoCo's floor is put under it ([sim] floor_height)"))
-        pairs = set()
-        for c in d.contact[:d.ncon]:
-            b1, b2 = m.body(m.geom_bodyid[c.geom1]).name, m.body(m.geom_bodyid[c.geom2]).name
-            pairs.add(tuple(sorted((b1 or "world", b2 or "world"))))
-        if pairs:
-            findings.append(Finding("warning", "MuJoCo contacts at home: " + ", ".join(f"{a}-{b}" for a, b in sorted(pairs))
+        if scene.pairs:
+            findings.append(Finding("warning", "MuJoCo contacts at home: " + ", ".join(f"{a}-{b}" for a, b in scene.pairs)
                                     + " (a link in the floor or in another link: the servos fight them)"))
         home = np.asarray(config.model.home, float)
         worst = 0.0

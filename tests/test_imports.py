@@ -47,3 +47,27 @@ def test_the_lazy_names_still_work():
     assert teledex_rt.link.LinkServer.__name__ == "LinkServer"
     with pytest.raises(AttributeError):
         teledex_rt.no_such_thing  # noqa: B018
+
+
+def test_only_the_robot_and_the_handlers_import_mujoco():
+    """MuJoCo in one room: simulation and rendering (``teledex_rt/robot/``) and the ``teledex``-compatible
+    handlers (``teledex_rt/handlers/``); everything else renders or checks through ``teledex_rt.robot``."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "teledex_rt"
+    allowed = (root / "robot", root / "handlers")
+    offenders = []
+    for path in sorted(root.rglob("*.py")):
+        if any(path.is_relative_to(a) for a in allowed):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                names = [node.module or ""]
+            else:
+                continue
+            if any(n == "mujoco" or n.startswith("mujoco.") for n in names):
+                offenders.append(f"{path.relative_to(root.parent)}:{node.lineno}")
+    assert offenders == [], "import mujoco outside teledex_rt/robot/ and teledex_rt/handlers/: " + ", ".join(offenders)

@@ -1,4 +1,5 @@
-"""Pictures of the generated STL files, rendered offscreen with MuJoCo (EGL when headless).
+"""Pictures of the generated STL files, rendered offscreen with MuJoCo (EGL when headless) through
+:mod:`teledex_rt.robot.render`.
 
 Each scene is a small MJCF model: the STL meshes (scale 0.001: mm -> m, contype/conaffinity 0),
 a floor, lights and an off-axis free camera; PNGs are written with Pillow (a quantised palette
@@ -27,14 +28,6 @@ COLORS = {
     "linking_element": "0.25 0.70 0.35 1",
     "phone_mount": "0.85 0.25 0.30 1",
 }
-
-
-def _mujoco():
-    if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
-        os.environ["MUJOCO_GL"] = "egl"
-    import mujoco
-
-    return mujoco
 
 
 def _quat(R: np.ndarray) -> str:
@@ -75,20 +68,15 @@ def _scene(assets: str, body: str, floor_z: float) -> str:
 
 
 def _render(xml: str, lookat, distance: float, azimuth: float, elevation: float, png: Path) -> Path:
-    mujoco = _mujoco()
+    """A SIZE picture of the MJCF ``xml`` from a free camera looking at ``lookat`` [m] from ``distance`` [m],
+    ``azimuth`` and ``elevation`` [deg], written as a palette PNG to ``png``."""
     from PIL import Image
 
-    model = mujoco.MjModel.from_xml_string(xml)
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    cam = mujoco.MjvCamera()
-    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-    cam.lookat[:] = lookat
-    cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
+    from ..robot.render import FreeCamera, MjcfScene, headless_gl
+
+    headless_gl()
     w, h = SIZE
-    with mujoco.Renderer(model, height=h, width=w) as r:
-        r.update_scene(data, camera=cam)
-        rgb = r.render()
+    rgb = MjcfScene(xml).render(FreeCamera(lookat, distance, azimuth, elevation), width=w, height=h)
     png = Path(png)
     Image.fromarray(rgb).quantize(colors=96, method=Image.Quantize.MEDIANCUT).save(png, optimize=True)
     log.info("rendered %s", png)

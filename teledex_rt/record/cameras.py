@@ -13,8 +13,8 @@ import math
 import numpy as np
 
 from ..errors import ConfigError
-from ..robot.base import RobotError
 from ..robot.mujoco_scene import SCENE_CAMERA
+from ..robot.render import FreeCamera, Offscreen, name_id, new_data
 from .settings import CameraSettings
 
 
@@ -25,37 +25,33 @@ class CameraRig:
         robot: The connected MuJoCo robot (its model and data are read, never written, except kinematics).
         settings: The ``[cameras]`` table.
         ee_body: Name of the EE body for the wrist camera (falls back to the body of the last commanded joint).
+
+    Raises:
+        ConfigError: a ``scene`` camera the model lacks, or a size over the model's offscreen buffer.
+        RobotError: no OpenGL context (:class:`teledex_rt.robot.render.Offscreen`).
     """
 
     def __init__(self, robot, settings: CameraSettings, ee_body: str = ""):
-        import mujoco
-
         self.robot, self.settings = robot, settings
         m = robot.model
-        bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, ee_body) if ee_body else -1
+        bid = name_id(m, "body", ee_body) if ee_body else -1
         if bid < 0:
-            jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, robot.joint_names[-1])
-            bid = int(m.jnt_bodyid[jid])
+            bid = int(m.jnt_bodyid[name_id(m, "joint", robot.joint_names[-1])])
         self.ee_body = bid
-        if "scene" in settings.names and mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, SCENE_CAMERA) < 0:
+        if "scene" in settings.names and name_id(m, "camera", SCENE_CAMERA) < 0:
             raise ConfigError("cameras.names", list(settings.names), "cameras of the model (it has no 'scene')")
         offw, offh = int(m.vis.global_.offwidth), int(m.vis.global_.offheight)
         if settings.width > offw or settings.height > offh:
             raise ConfigError("cameras.width/height", [settings.width, settings.height],
                               f"at most the model's offscreen buffer {offw} x {offh}")
-        try:
-            self.renderer = mujoco.Renderer(m, height=settings.height, width=settings.width)
-        except Exception as e:  # noqa: BLE001 - GL backends raise various types
-            raise RobotError(f"cannot create a MuJoCo renderer ({type(e).__name__}: {e}); without a display set "
-                             "MUJOCO_GL=egl (Debian: apt-get install libegl1)") from None
-        self._wrist = mujoco.MjvCamera()
-        self._wrist.type = mujoco.mjtCamera.mjCAMERA_FREE
+        self.renderer = Offscreen(m, settings.width, settings.height)
 
     @property
     def names(self) -> tuple[str, ...]:
         return self.settings.names
 
-    def _place_wrist(self) -> None:
+    def _wrist_camera(self) -> FreeCamera:
+        """The wrist camera where the EE stands now (see the module docstring)."""
         d = self.robot.data
         p = d.xpos[self.ee_body]
         R = d.xmat[self.ee_body].reshape(3, 3)
@@ -65,26 +61,15 @@ class CameraRig:
         v = look - eye
         dist = float(np.linalg.norm(v))
         f = v / dist
-        c = self._wrist
-        c.lookat[:] = look
-        c.distance = dist
-        c.azimuth = math.degrees(math.atan2(f[1], f[0]))
-        c.elevation = math.degrees(math.asin(float(np.clip(f[2], -1.0, 1.0))))
+        return FreeCamera(lookat=look, distance=dist, azimuth=math.degrees(math.atan2(f[1], f[0])),
+                          elevation=math.degrees(math.asin(float(np.clip(f[2], -1.0, 1.0)))))
 
     def render_all(self) -> dict[str, np.ndarray]:
         """One (H, W, 3) uint8 image per configured camera, of the current state."""
-        import mujoco
-
-        mujoco.mj_forward(self.robot.model, self.robot.data)
-        out = {}
-        for name in self.settings.names:
-            if name == "wrist":
-                self._place_wrist()
-                self.renderer.update_scene(self.robot.data, camera=self._wrist)
-            else:
-                self.renderer.update_scene(self.robot.data, camera=SCENE_CAMERA)
-            out[name] = self.renderer.render().copy()
-        return out
+        d = self.robot.data
+        self.renderer.forward(d)
+        return {name: self.renderer.render(d, self._wrist_camera() if name == "wrist" else SCENE_CAMERA)
+                for name in self.settings.names}
 
     def close(self) -> None:
         self.renderer.close()
@@ -146,11 +131,9 @@ class CameraWorker:
         return out
 
     def _run(self, ee_body: str) -> None:
-        import mujoco
-
         try:
             m = self.robot.model
-            d = mujoco.MjData(m)
+            d = new_data(m)
             rig = CameraRig(_View(m, d, self.robot.joint_names), self.settings, ee_body)
         except BaseException as exc:  # noqa: BLE001 - re-raised by __init__
             self._error = exc

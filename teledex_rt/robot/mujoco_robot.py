@@ -8,7 +8,7 @@ advances exactly with the commands: the control loop is the clock.
 Thread-safety: one thread owns a ``MujocoRobot`` (its model, data and renderer);
 nothing is locked. Share it across threads only under your own lock.
 
-Rendering is offscreen through :class:`mujoco.Renderer`; without a display set
+Rendering is offscreen through :class:`teledex_rt.robot.render.Offscreen`; without a display set
 ``MUJOCO_GL=egl`` before ``mujoco`` is first imported (the tests and the demo do).
 """
 
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -23,6 +24,7 @@ import numpy as np
 from ..errors import ConfigError
 from .base import Robot, RobotError, RobotState
 from .mujoco_scene import HOME_KEY, SCENE_CAMERA, TARGET_BODY, position_actuator_name, velocity_actuator_name
+from .render import Offscreen
 
 log = logging.getLogger(__name__)
 
@@ -313,12 +315,42 @@ class MujocoRobot(Robot):
             r.close()
             self._renderer = r = None
         if r is None:
-            try:
-                r = mujoco.Renderer(m, height=int(height), width=int(width))
-            except Exception as e:  # the GL backends raise various types
-                raise RobotError(f"cannot create a MuJoCo renderer ({type(e).__name__}: {e}); without a display set "
-                                 "MUJOCO_GL=egl before importing mujoco (Debian: apt-get install libegl1)") from None
-            self._renderer = r
+            self._renderer = r = Offscreen(m, int(width), int(height))
         self._forward()
-        r.update_scene(self._data, camera=cam)
-        return r.render().copy()
+        return r.render(self._data, cam)
+
+
+@dataclass(frozen=True)
+class SceneContacts:
+    """What :func:`scene_contacts` found.
+
+    Attributes:
+        floor_z: Height of the scene's ``floor`` geom, world z [m] (negative: the floor was put below the
+            robot's root, e.g. under a humanoid's legs); None when the model has no ``floor`` geom.
+        pairs: The pairs of bodies in contact, each pair's names sorted (``"world"`` for the world body),
+            the pairs sorted.
+    """
+
+    floor_z: float | None
+    pairs: tuple[tuple[str, str], ...]
+
+
+def scene_contacts(robot: MujocoRobot) -> SceneContacts:
+    """The floor's height and the contacts of a connected robot's scene in its current state (after
+    ``connect()``: the home keyframe), kinematics and contacts recomputed first (``mj_forward``; simulated
+    time does not advance). Onboarding's MuJoCo check (``teledex-rt robot``) reads it at home.
+
+    Raises:
+        RobotError: not connected.
+    """
+    import mujoco
+
+    robot._require_connected("scene_contacts()")
+    m, d = robot.model, robot.data
+    mujoco.mj_forward(m, d)
+    fid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    pairs = set()
+    for c in d.contact[:d.ncon]:
+        b1, b2 = m.body(m.geom_bodyid[c.geom1]).name, m.body(m.geom_bodyid[c.geom2]).name
+        pairs.add(tuple(sorted((b1 or "world", b2 or "world"))))
+    return SceneContacts(floor_z=float(m.geom_pos[fid][2]) if fid >= 0 else None, pairs=tuple(sorted(pairs)))
