@@ -1,6 +1,6 @@
 """``teledex-rt retarget LANDMARKS.npy --hand allegro_right --out Q.npy``: offline retargeting.
 
-Wire into ``teledex_rt/cli.py`` with one line in ``build_parser``::
+Wired into ``teledex_rt/cli/__init__.py``'s ``build_parser`` with::
 
     from .hand.cli import add_retarget_parser; add_retarget_parser(sub)
 

@@ -1,6 +1,6 @@
 """``teledex-rt hardware build [--preset P ...] [--wrist S|M|L] [--phone NAME] [--param K=V ...] --out DIR``.
 
-Wire into ``teledex_rt/cli.py`` (``build_parser``) with::
+Wired into ``teledex_rt/cli/__init__.py`` (``build_parser``) with::
 
     from .hardware.cli import add_cli
     add_cli(sub)
@@ -69,9 +69,9 @@ def run_cli(args: argparse.Namespace) -> int:
     from .build import build, build_release
 
     if not args.no_render:
-        from ..cli import _headless_gl
+        from ..cli.common import headless_gl
 
-        _headless_gl()
+        headless_gl()
     if args.release:
         manifest = build_release(args.out, render=not args.no_render)
         print(f"{len(manifest['files'])} STL files for {len(manifest['presets'])} presets in {args.out}")

@@ -1,6 +1,6 @@
 """``teledex-rt record``, ``teledex-rt replay-episode``, ``teledex-rt export``.
 
-Wire into ``teledex_rt/cli.py``'s ``build_parser`` with one line::
+Wired into ``teledex_rt/cli/__init__.py``'s ``build_parser`` with::
 
     from .record.cli import add_record_parsers; add_record_parsers(sub)
 
@@ -40,15 +40,13 @@ def _parse_script(text: str) -> list[tuple[float, str]]:
 def _build(args: argparse.Namespace, live: bool = False, name: str = "", shared=None):
     """The pipeline, settings, robot, cameras and the demo file (or, with ``shared``, the channel of robot
     ``name`` in that :class:`DemoFile`) of one robot."""
-    from ..config import ControllerConfig
-    from ..filter import FilterConfig
-    from ..pipeline import Pipeline
+    from ..cli.common import build_pipeline
     from ..sim import sim_robot
     from .episodes import DemoFile
     from .session import env_args, layout_for
     from .settings import RecordSettings
 
-    pipe = Pipeline(ControllerConfig.load(args.robot), FilterConfig.load(args.filter), rate=args.rate)
+    pipe = build_pipeline(args)
     op = pipe.config.operator
     reserved = {getattr(op, k): k for k in ("slow", "lock_translation", "lock_rotation", "reanchor", "hand")
                 if getattr(op, k)}
@@ -57,7 +55,7 @@ def _build(args: argparse.Namespace, live: bool = False, name: str = "", shared=
     if args.driver == "sim":
         robot = sim_robot(pipe.config, pipe.dt)
     else:  # a real arm: checked against the controller at connect; the pipeline starts where it is
-        from ..run import check_start, make_robot
+        from ..cli.run import check_start, make_robot
 
         if settings.cameras.names:
             raise ConfigError("cameras.names", list(settings.cameras.names),
@@ -94,9 +92,9 @@ def _say(line: str) -> None:
 
 def cmd_record(args: argparse.Namespace) -> int:
     """Record episodes: live from the phone, or offline ``--from-trace`` on trace time."""
-    from ..cli import _headless_gl
+    from ..cli.common import headless_gl
 
-    _headless_gl()
+    headless_gl()
     from .session import Recorder
 
     script = _parse_script(args.actions)
@@ -130,49 +128,36 @@ def cmd_record(args: argparse.Namespace) -> int:
         _say(summary.text() + f" -> {args.out}")
         return 0 if not summary.error else 1
 
-    from ..link.net import pairing_address
+    from ..cli.common import PhoneSource, link_config, source_prefix
     from ..loop import ControlLoop
-    from ..session import pairing_text
     from .operator import KeyboardInput
     from .session import RecordingFeed, RecordingLinkServer
-
-    from ..cli import source_prefix
 
     prefix = source_prefix(args)
     pipe, settings, robot, cameras, demo = _build(args, live=True)
     feed = RecordingFeed(capture=args.capture)
-    link = zfeed = zsession = None
     try:
         if prefix:  # the phone's server is elsewhere: its stream over Zenoh
-            import time
-
-            from ..cli import zenoh_session
-            from ..link.zbus import ZenohFeed
-
-            zsession = zenoh_session(args)
-            zfeed = ZenohFeed(zsession, prefix, sink=feed)
-            vibrate, clock = zfeed.vibrate, time.monotonic
+            src = PhoneSource.from_zenoh(args, prefix, sink=feed)
+            vibrate = src.zfeed.vibrate
         else:
-            from ..cli import link_config
-
             link = RecordingLinkServer(link_config(args, args.host, pipe.config.supervisor.stale_after), feed)
-            vibrate, clock = link.vibrate, link.now
+            src, vibrate = PhoneSource.from_link(link, feed), link.vibrate
     except BaseException:
         demo.close()
         robot.disconnect()
         raise
     keyboard = KeyboardInput() if settings.keyboard else None
-    now = clock()  # --actions are seconds from here
+    now = src.clock()  # --actions are seconds from here
     rec = Recorder(pipe, robot, demo, settings, task=args.task, vibrate=vibrate, cameras=cameras,
                    keyboard=keyboard, script=[(t + now, a) for t, a in script], notify=_say)
-    loop = ControlLoop(pipe, feed, robot, clock=clock, start_from_measured=False)  # started at connect
-    if link is not None:
+    loop = ControlLoop(pipe, feed, robot, clock=src.clock, start_from_measured=False)  # started at connect
+    if src.link is not None:
         try:
-            port = link.start()
+            port = src.start(args.host, args.no_qr, args.web, say=_say)
         except BaseException:
             rec.finish()
             raise
-        _say(pairing_text(pairing_address(args.host, port)) if not args.no_qr else f"connect to {pairing_address(args.host, port).text}")
         _say(f"listening on port {port}; recording to {args.out}; task: {args.task or '-'}")
     else:
         _say(f"following Zenoh {prefix}/phone; recording to {args.out}; task: {args.task or '-'}")
@@ -183,16 +168,10 @@ def cmd_record(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, lambda *_: loop.stop_event.set())
     signal.signal(signal.SIGTERM, lambda *_: loop.stop_event.set())
 
-    from ..cli import StateNotifier, web_text
-
-    if args.web and link is not None:
-        _say(web_text(link, args.host))
-    notify = StateNotifier(link) if link is not None else (lambda tick: None)
-
     record_tick = _recording_tick(rec, feed, robot, loop)
 
     def on_tick(tick):
-        notify(tick)
+        src.notify(tick)
         record_tick(tick)
 
     try:
@@ -200,12 +179,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     finally:
         if keyboard is not None:
             keyboard.stop()
-        if link is not None:
-            link.stop()
-        else:
-            zfeed.close()
-            zsession.close()
-            feed.close()
+        src.close()
+        feed.close()  # the link's server closes it too (closing twice is harmless)
         summary = rec.finish()
         robot.disconnect()
     _say(summary.text() + f" -> {args.out}")
@@ -233,7 +208,7 @@ def _record_robots(args: argparse.Namespace, sources: list[str], robots: list[st
     import threading
     import time
 
-    from ..cli import source_prefix, zenoh_session
+    from ..cli.common import source_prefix, zenoh_session
     from ..link.zbus import ZenohFeed
     from ..loop import ControlLoop
     from .episodes import check_robot_name
@@ -346,9 +321,9 @@ def _record_robots(args: argparse.Namespace, sources: list[str], robots: list[st
 
 
 def cmd_replay_episode(args: argparse.Namespace) -> int:
-    from ..cli import _headless_gl
+    from ..cli.common import headless_gl
 
-    _headless_gl()
+    headless_gl()
     from .replay import replay_episode
 
     rep = replay_episode(args.file, args.episode, video=args.video)
@@ -383,10 +358,10 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def add_record_parsers(sub) -> None:
     """Add ``record``, ``replay-episode`` and ``export`` to the ``teledex-rt`` subparsers."""
-    from ..cli import _link_args
+    from ..cli.common import link_args, zenoh_args
 
     r = sub.add_parser("record", help="record demonstration episodes (phone buttons / keyboard) into HDF5")
-    _link_args(r)
+    link_args(r)
     r.add_argument("--robot", action="append", default=None,
                    help="controller name (controllers/) or .toml path (default xarm7); repeat, one per --source, "
                         "to record several robots")
@@ -415,8 +390,6 @@ def add_record_parsers(sub) -> None:
     r.add_argument("--robot-host", dest="robot_host", default="", help="--driver franka: the robot's address")
     r.add_argument("--realtime", choices=("enforce", "ignore"), default="enforce",
                    help="--driver franka: libfranka's real-time check (ignore: a simulator only)")
-    from ..cli import zenoh_args
-
     zenoh_args(r)
     r.set_defaults(func=cmd_record)
 

@@ -24,8 +24,9 @@ import sys
 
 import numpy as np
 
-from .errors import ConfigError
-from .paths import out_file
+from ..errors import ConfigError
+from ..paths import out_file
+from .common import PhoneSource, build_pipeline, headless_gl, link_args, link_config, source_prefix, zenoh_args, zenoh_session
 
 log = logging.getLogger(__name__)
 
@@ -35,7 +36,7 @@ DRIVERS = ("franka", "so101", "sim")
 def make_robot(args: argparse.Namespace, pipe, host: str | None = None, host_flag: str = "--host"):
     """The (not connected) robot of ``--driver`` for the pipeline's controller (at ``host``, default ``args.host``)."""
     if args.driver == "franka":
-        from .robot.franka import FrankaRobot
+        from ..robot.franka import FrankaRobot
 
         host = args.host if host is None else host
         if not host:
@@ -43,7 +44,7 @@ def make_robot(args: argparse.Namespace, pipe, host: str | None = None, host_fla
         return FrankaRobot(host, pipe.config.model.joints, pipe.model.lower, pipe.model.upper,
                            realtime=args.realtime, dry_run=args.dry_run)
     if args.driver == "so101":
-        from .robot.feetech import so101_robot
+        from ..robot.feetech import so101_robot
 
         if not getattr(args, "port_device", ""):
             raise ConfigError("--port", "", "the servo bus's serial device (required with --driver so101), "
@@ -51,14 +52,14 @@ def make_robot(args: argparse.Namespace, pipe, host: str | None = None, host_fla
         return so101_robot(pipe, args.port_device, getattr(args, "calibration", ""), dry_run=args.dry_run)
     if args.dry_run:
         raise ConfigError("--dry-run", True, "--driver franka or so101 (a simulated robot has nothing to protect)")
-    from .sim import sim_robot
+    from ..sim import sim_robot
 
     return sim_robot(pipe.config, pipe.dt, connect=False)
 
 
 def check_start(pipe, robot) -> np.ndarray:
     """The measured joints, if the controller may start there; else :class:`ConfigError`/RobotError."""
-    from .robot.base import RobotError
+    from ..robot.base import RobotError
 
     st = robot.read_state()
     if st.q.shape != (pipe.model.n,):
@@ -74,22 +75,19 @@ def check_start(pipe, robot) -> np.ndarray:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .cli import _headless_gl, _pipeline
-    from .loop import ControlLoop, LinkFeed, TraceFeed
+    from ..loop import ControlLoop, TraceFeed
 
-    _headless_gl()
-    pipe = _pipeline(args)
+    headless_gl()
+    pipe = build_pipeline(args)
     robot = make_robot(args, pipe)
     if robot.rate is not None and args.rate is None and abs(pipe.rate - robot.rate) > 1e-9:
         raise ConfigError("rate", pipe.rate, f"{robot.rate:g} Hz for --driver {args.driver} (controller "
                                              f"{pipe.config.name}: set rate = {robot.rate:g})")
-    from .cli import source_prefix
-
     prefix = source_prefix(args)
     if args.trace and prefix:
         raise ConfigError("--trace", args.trace, "without --source (a trace is the stream; so is the Zenoh source)")
     if args.ros2:
-        from .link.ros2 import _typestore, check_namespace
+        from ..link.ros2 import _typestore, check_namespace
 
         ros_ns = check_namespace(args.ros2_namespace or prefix or f"teledex/{pipe.config.name}")
         if not 0 <= args.ros2_domain <= 232:
@@ -104,50 +102,33 @@ def cmd_run(args: argparse.Namespace) -> int:
             out = open(args.out, "x", encoding="utf-8")  # created new: never over someone's data
         except OSError as exc:  # raced by another program, or not writable
             raise ConfigError("--out", args.out, f"a new file that can be created ({exc.strerror})") from None
-    link = None
-    feed = None
-    zfeed = session = ros = None
+    src = session = ros = None
     try:
         robot.connect()
         q0 = check_start(pipe, robot)
         pipe.reset(q0)
-        clock = __import__("time").monotonic
         if prefix:
-            from .cli import zenoh_session
-            from .link.zbus import ZenohFeed
-
-            session = zenoh_session(args)
-            feed = zfeed = ZenohFeed(session, prefix, clock=clock)
+            src = PhoneSource.from_zenoh(args, prefix)
             where = f"Zenoh {prefix}/phone (ticks on {prefix}/ticks)"
         elif args.trace:
-            from .link.trace import read_trace
+            import time
 
-            feed = TraceFeed(read_trace(args.trace, events=True), clock)
+            from ..link.trace import read_trace
+
+            src = PhoneSource(TraceFeed(read_trace(args.trace, events=True), time.monotonic), time.monotonic)
             where = f"trace {args.trace} (real time)"
         else:
-            from .cli import link_config
-            from .link.net import pairing_address
-            from .link.server import LinkServer
-            from .session import pairing_text
+            from ..link.server import LinkServer
 
-            link = LinkServer(link_config(args, args.bind, pipe.config.supervisor.stale_after, args.capture))
-            feed = link.add_listener(LinkFeed())
-            clock = link.now
-            port = link.start()
-            print(pairing_text(pairing_address(args.bind, port)) if not args.no_qr else f"connect to {pairing_address(args.bind, port).text}",
-                  flush=True)
-            if args.web:
-                from .cli import web_text
-
-                print(web_text(link, args.bind), flush=True)
-            where = f"the phone (port {port})"
+            src = PhoneSource.from_link(LinkServer(link_config(args, args.bind, pipe.config.supervisor.stale_after,
+                                                               args.capture)))
+            where = f"the phone (port {src.start(args.bind, args.no_qr, args.web)})"
+        feed, zfeed, session = src.feed, src.zfeed, src.session
         if args.ros2:
-            from .link.ros2 import Ros2Publisher
+            from ..link.ros2 import Ros2Publisher
 
             if session is None:
-                from .cli import zenoh_session
-
-                session = zenoh_session(args)
+                session = src.session = zenoh_session(args)  # closed with the source
             ros = Ros2Publisher(session, ros_ns, pipe.config.model.joints, pipe.config.model.base_frame,
                                 mode=args.ros2, domain=args.ros2_domain, rate=args.ros2_rate)
             print(f"ROS 2 ({args.ros2}): /{ros_ns}/joint_command, joint_states, ee_target, status at "
@@ -156,21 +137,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"{pipe.config.name} via {args.driver} at {pipe.rate:.0f} Hz from {where}; start "
               f"q = {np.round(q0, 3).tolist()} rad; {mode}; Ctrl-C {'brakes and stops' if robot.real else 'stops'}",
               flush=True)
-        loop = ControlLoop(pipe, feed, robot, clock=clock)
+        loop = ControlLoop(pipe, feed, robot, clock=src.clock)
         loop.measure = out is not None or ros is not None
         signal.signal(signal.SIGINT, lambda *_: loop.stop_event.set())
         signal.signal(signal.SIGTERM, lambda *_: loop.stop_event.set())
         if isinstance(feed, TraceFeed):
             feed.start()
         last = [-1.0]
-        from .cli import StateNotifier
-
-        notify = StateNotifier(link) if link is not None else None
 
         def on_tick(tick):
             st, cmd = loop.state, loop.command
-            if notify is not None:
-                notify(tick)
+            src.notify(tick)
             if ros is not None and not args.dry_run:
                 ros.tick(tick, None if st is None else st.q, None if st is None else st.dq)
             if out is not None or zfeed is not None:
@@ -198,16 +175,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         stats = loop.run(duration=args.duration or None, on_tick=on_tick)
     finally:
-        if isinstance(feed, TraceFeed):
-            feed.stop()
-        if link is not None:
-            link.stop()
+        if src is not None and isinstance(src.feed, TraceFeed):
+            src.feed.stop()
         if ros is not None:
             ros.close()
-        if zfeed is not None:
-            zfeed.close()
-        if session is not None:
-            session.close()
+        if src is not None:
+            src.close()
         robot.disconnect()
         if out is not None:
             empty = out.tell() == 0
@@ -226,9 +199,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_run_parser(sub) -> None:
-    from .cli import _link_args
-
+def add_parsers(sub) -> None:
+    """``run`` and ``calibrate``."""
     r = sub.add_parser("run", help="live: phone (or a trace in real time) -> pipeline -> a real or simulated robot")
     r.add_argument("--robot", default="fr3", help="controller name (controllers/) or .toml path (default fr3)")
     r.add_argument("--filter", default="default", help="filter preset (filters/) or .toml path")
@@ -250,9 +222,7 @@ def add_run_parser(sub) -> None:
     r.add_argument("--dry-run", action="store_true", help="connect, read and compute, never send a command")
     r.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
     r.add_argument("--quiet", action="store_true", help="no status line")
-    _link_args(r, host_flag="--bind", port_flag="--link-port")
-    from .cli import zenoh_args
-
+    link_args(r, host_flag="--bind", port_flag="--link-port")
     zenoh_args(r)
     r.add_argument("--ros2", choices=("bridge", "rmw"), default="",
                    help="also publish the commands as ROS 2 messages over Zenoh: for zenoh-bridge-ros2dds (bridge) "
@@ -264,6 +234,7 @@ def add_run_parser(sub) -> None:
     r.add_argument("--capture", metavar="FILE.jsonl", help="also record the raw phone stream")
     r.add_argument("--no-qr", action="store_true")
     r.set_defaults(func=cmd_run)
+    _add_calibrate_parser(sub)
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
@@ -271,7 +242,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     import select
     import time
 
-    from .robot.feetech import calibrate
+    from ..robot.feetech import calibrate
 
     out_file("--out", args.out, what="calibrations")
 
@@ -298,7 +269,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_calibrate_parser(sub) -> None:
+def _add_calibrate_parser(sub) -> None:
     c = sub.add_parser("calibrate", help="calibrate an SO-100/SO-101 arm (LeRobot's procedure and file format)")
     c.add_argument("--driver", choices=("so101",), default="so101")
     c.add_argument("--port", dest="port_device", required=True, metavar="DEVICE", help="the servo bus, e.g. /dev/ttyACM0")

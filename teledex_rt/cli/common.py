@@ -1,0 +1,196 @@
+"""What the ``teledex-rt`` subcommands share: the link and Zenoh options, the pipeline's options, the phone's
+source of a live command (and its teardown), headless rendering, logging.
+
+Light at import (argparse and the standard library): each helper imports what it needs when called, so
+building the parser (``teledex-rt --help``) loads no heavy library.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+from ..errors import ConfigError
+
+log = logging.getLogger("teledex_rt.cli")
+
+
+def headless_gl() -> None:
+    """:func:`teledex_rt.robot.render.headless_gl` (EGL when there is no display), imported when called so
+    that building the parser loads nothing of the robot room."""
+    from ..robot.render import headless_gl as egl_unless_displayed
+
+    egl_unless_displayed()
+
+
+def setup_logging(verbose: int) -> None:
+    """``-v``: INFO, ``-vv``: DEBUG (websockets' own debug lines only at ``-vv``)."""
+    level = logging.WARNING - 10 * min(verbose, 2)
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if verbose < 2:
+        logging.getLogger("websockets").setLevel(logging.WARNING)
+
+
+def link_args(p: argparse.ArgumentParser, host_flag: str = "--host", port_flag: str = "--port") -> None:
+    """The phone link's options (``serve``, ``sim``, ``run``, ``record``); :func:`link_config` reads them."""
+    p.add_argument(host_flag, dest=host_flag.lstrip("-"), default="0.0.0.0", help="bind address (default: every IPv4 interface)")
+    p.add_argument(port_flag, dest="port", type=int, default=8888, help="TCP port (default 8888, as the app expects)")
+    p.add_argument("--next-free-port", action="store_true", help="if the port is busy, take the next free one")
+    p.add_argument("--stale-after", type=float, default=0.2, help="gap [s] after which the stream is stale")
+    p.add_argument("--allow", action="append", default=[], metavar="ADDR",
+                   help="only accept phones from this address or network (repeatable)")
+    p.add_argument("--second-phone", choices=("refuse", "observe"), default="refuse",
+                   help="a second phone while one is in control: refuse it, or keep it as an ignored observer")
+    p.add_argument("--reconnect-grace", type=float, default=3.0, metavar="S",
+                   help="after the phone's connection drops, only its address may take control for S s (default 3)")
+    p.add_argument("--takeover", action="append", default=[], metavar="ADDR",
+                   help="this address or network may take control during that grace anyway (repeatable)")
+    p.add_argument("--web", action="store_true",
+                   help="also serve the browser client (any phone, e.g. Android): HTTPS, paired by a one-time token")
+    p.add_argument("--web-port", type=int, default=8889, help="the browser client's HTTPS port (default 8889)")
+    p.add_argument("--max-frame-rate", type=float, default=240.0, metavar="HZ",
+                   help="the phone's frames taken per second; a flood beyond is dropped unread (default 240)")
+
+
+def link_config(args: argparse.Namespace, host: str, stale_after: float, capture=None):
+    """The LinkConfig of the link options of :func:`link_args` (one mapping for sim, run and record)."""
+    from ..link.server import LinkConfig
+
+    return LinkConfig(host=host, port=args.port, stale_after=stale_after, second_phone=args.second_phone,
+                      allow=tuple(args.allow), next_free_port=args.next_free_port, capture=capture,
+                      reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover), web=args.web,
+                      web_port=args.web_port, max_frame_rate=args.max_frame_rate)
+
+
+def source_prefix(args: argparse.Namespace) -> str:
+    """``--source``: "" for this machine's link, else the Zenoh prefix of ``zenoh:PREFIX``."""
+    if args.source == "link":
+        return ""
+    if args.source.startswith("zenoh:") and len(args.source) > len("zenoh:"):
+        return args.source[len("zenoh:"):]
+    raise ConfigError("--source", args.source, "link, or zenoh:PREFIX (the prefix a `serve --zenoh` publishes)")
+
+
+def zenoh_args(p: argparse.ArgumentParser) -> None:
+    """Zenoh's endpoint options; :func:`zenoh_session` reads them."""
+    p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh peer to connect to, e.g. tcp/192.168.1.5:7447 (repeatable)")
+    p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    p.add_argument("--no-multicast", action="store_true", help="Zenoh: explicit endpoints only (no LAN scouting)")
+
+
+def zenoh_session(args: argparse.Namespace):
+    """An open Zenoh session of :func:`zenoh_args`' options (the caller closes it)."""
+    from ..link.zbus import open_session
+
+    return open_session(tuple(args.zenoh_connect), tuple(args.zenoh_listen), multicast=not args.no_multicast)
+
+
+def pipeline_args(p: argparse.ArgumentParser) -> None:
+    """The controller, the filter preset and the rate; :func:`build_pipeline` reads them."""
+    p.add_argument("--robot", default="xarm7", help="controller name (controllers/) or .toml path")
+    p.add_argument("--filter", default="default", help="filter preset (filters/) or .toml path")
+    p.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default: the controller's)")
+
+
+def build_pipeline(args: argparse.Namespace):
+    """The pipeline of :func:`pipeline_args`' options."""
+    from ..config import ControllerConfig
+    from ..filter import FilterConfig
+    from ..pipeline import Pipeline
+
+    return Pipeline(ControllerConfig.load(args.robot), FilterConfig.load(args.filter), rate=args.rate)
+
+
+def pairing_line(host: str, port: int, no_qr: bool) -> str:
+    """How the phone connects: the QR code and address (or the address alone with ``--no-qr``)."""
+    from ..link.net import pairing_address
+    from ..session import pairing_text
+
+    addr = pairing_address(host, port)
+    return pairing_text(addr) if not no_qr else f"connect to {addr.text}"
+
+
+def web_text(link, bind_host: str) -> str:
+    """The browser client's pairing block: QR code of the page URL (one-time token) and the certificate."""
+    from ..link.net import pairing_address, qr_text
+
+    if link.web_port is None:
+        return ""
+    address = pairing_address(bind_host, link.web_port).text.rsplit(":", 1)[0]
+    url = link.web_url(address)
+    return (f"\nAny phone's browser (Android: Chrome with ARCore for 6-DoF): scan, or open {url}\n"
+            + qr_text(url)
+            + f"  the page's certificate is this machine's own (self-signed): the browser asks once to trust it;\n"
+            f"  check that its SHA-256 fingerprint is {link.web_fingerprint}\n"
+            f"  the token works once: the page keeps a session key for reconnecting (12 h)\n")
+
+
+class StateNotifier:
+    """Sends the pipeline's state to a browser client when it changes (``link.notify_state``)."""
+
+    def __init__(self, link):
+        self.link, self.last = link, None
+
+    def __call__(self, tick) -> None:
+        key = (tick.status.value, tick.reason)
+        if key != self.last and self.link.notify_state(*key):
+            self.last = key
+
+
+class PhoneSource:
+    """The phone's stream of a live command (``sim``, ``run``, ``record``) and everything opened for it.
+
+    Either this machine's link (:meth:`from_link`: ``link`` is the server, ``feed`` its listener, the clock
+    the link's) or a ``serve --zenoh PREFIX`` elsewhere (:meth:`from_zenoh`: ``zfeed`` follows it over
+    ``session`` on this machine's monotonic clock). :meth:`close` undoes exactly what was opened, in order.
+    """
+
+    def __init__(self, feed, clock, link=None, zfeed=None, session=None):
+        self.feed, self.clock, self.link, self.zfeed, self.session = feed, clock, link, zfeed, session
+        self.notify = StateNotifier(link) if link is not None else (lambda tick: None)
+
+    @classmethod
+    def from_link(cls, link, feed=None) -> PhoneSource:
+        """This machine's link (not started yet), with ``feed`` as its listener (default a ``LinkFeed``)."""
+        if feed is None:
+            from ..loop import LinkFeed
+
+            feed = link.add_listener(LinkFeed())
+        return cls(feed, link.now, link=link)
+
+    @classmethod
+    def from_zenoh(cls, args: argparse.Namespace, prefix: str, sink=None) -> PhoneSource:
+        """The stream a ``serve --zenoh PREFIX`` publishes (into ``sink`` when given, e.g. a recording feed)."""
+        from ..link.zbus import ZenohFeed
+
+        session = zenoh_session(args)
+        try:
+            zfeed = ZenohFeed(session, prefix, clock=time.monotonic, sink=sink)
+        except BaseException:
+            session.close()
+            raise
+        return cls(zfeed, time.monotonic, zfeed=zfeed, session=session)
+
+    def start(self, host: str, no_qr: bool, web: bool, say=None) -> int | None:
+        """Start the link and tell the operator how to connect (QR, browser client), through ``say`` (a
+        line to stdout by default); None for Zenoh."""
+        if self.link is None:
+            return None
+        say = say or (lambda line: print(line, flush=True))
+        port = self.link.start()
+        say(pairing_line(host, port, no_qr))
+        if web:
+            say(web_text(self.link, host))
+        return port
+
+    def close(self) -> None:
+        """Stop the link, or close the Zenoh feed and its session."""
+        if self.link is not None:
+            self.link.stop()
+        if self.zfeed is not None:
+            self.zfeed.close()
+        if self.session is not None:
+            self.session.close()
