@@ -272,36 +272,53 @@ class Task(abc.ABC):
 
 
 class FrameTask(Task):
-    """EE pose tracking: desired twist = feedforward + gain * pose error.
+    """EE pose tracking: the EE moves at the feedforward twist plus gain * pose error.
+
+    The error coordinates are the position error [m] and e = log3(R_target R^T) [rad] (a rotation
+    vector in the base frame). Their Jacobian: the linear rows of the EE Jacobian, and
+    ``Jlog3(E) J_w`` for the angular rows (E = R_target R^T; Pinocchio's ``Jlog3``, the derivative
+    of log3 under a right perturbation); the target's angular velocity w_ff moves e at
+    ``Jlog3(E)^T w_ff``. So the task asks d e / dt = -gain e exactly, and at e = 0 it is the twist.
 
     Args:
         position_weight, orientation_weight: Weights of the linear and angular rows.
         gain: Feedback gain [1/s] (limited to 1/dt by the caller).
+
+    Attributes:
+        terms: What the compiled step reads of this task (read-only, float64, the layout
+            ``ik_kernel.FRAME_*``: target position, feedforward, weights, gain), kept current by
+            :meth:`set_target` and the setters.
     """
 
     def __init__(self, position_weight: float, orientation_weight: float, gain: float):
+        self._terms = np.zeros(ik_kernel.FRAME_SIZE)
+        self.terms = self._terms.view()
+        self.terms.flags.writeable = False
+        self._p = self.terms[ik_kernel.FRAME_TARGET:ik_kernel.FRAME_TARGET + 3]
+        self._ff = self.terms[ik_kernel.FRAME_FEEDFORWARD:ik_kernel.FRAME_FEEDFORWARD + 6]
         self.weight = np.array([position_weight] * 3 + [orientation_weight] * 3)
-        self.gain = _nonnegative("FrameTask.gain", gain)
+        self.gain = gain
         self.set_target(np.zeros(3), np.eye(3))
 
     def set_target(self, position: np.ndarray, rotation: np.ndarray, twist: np.ndarray | None = None) -> None:
-        """Target pose (base frame: position [m], rotation matrix) and feedforward twist [m/s, rad/s]."""
-        # float64 (what the compiled step takes); reshaped only where needed (0.1 us each)
-        p = np.asarray(position, dtype=float)
-        self._p = p if p.shape == (3,) else p.reshape(3)
+        """Target pose (base frame: position [m], rotation matrix) and feedforward twist [m/s, rad/s]
+        (None: at rest). The position and twist are copied; the rotation is kept as given."""
+        t = self._terms
+        if getattr(position, "shape", None) != (3,):
+            position = np.asarray(position, dtype=float).reshape(3)
+        t[ik_kernel.FRAME_TARGET:ik_kernel.FRAME_TARGET + 3] = position
+        if twist is None:
+            t[ik_kernel.FRAME_FEEDFORWARD:ik_kernel.FRAME_FEEDFORWARD + 6] = 0.0
+        else:
+            if getattr(twist, "shape", None) != (6,):
+                twist = np.asarray(twist, dtype=float).reshape(6)
+            t[ik_kernel.FRAME_FEEDFORWARD:ik_kernel.FRAME_FEEDFORWARD + 6] = twist
         R = np.asarray(rotation, dtype=float)
         self._R = R if R.shape == (3, 3) else R.reshape(3, 3)
-        if twist is None:
-            self._ff = self._zero6
-        else:
-            ff = np.asarray(twist, dtype=float)
-            self._ff = ff if ff.shape == (6,) else ff.reshape(6)
-
-    _zero6 = _readonly(np.zeros(6))
 
     @property
     def target_position(self) -> np.ndarray:
-        """(3,) [m] (set with :meth:`set_target`)."""
+        """(3,) [m] (set with :meth:`set_target`; a read-only view: copy it to keep it)."""
         return self._p
 
     @property
@@ -311,76 +328,94 @@ class FrameTask(Task):
 
     @property
     def feedforward(self) -> np.ndarray:
-        """(6,) [m/s, rad/s] (set with :meth:`set_target`)."""
+        """(6,) [m/s, rad/s] (set with :meth:`set_target`; a read-only view)."""
         return self._ff
 
+    def orientation_error(self, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(e = log3(R_target R^T) [rad], Jlog3(R_target R^T)) for the EE's rotation R."""
+        E = self._R.dot(rotation.T)
+        return pin.log3(E), pin.Jlog3(E)
+
     def compute_error(self, configuration: Configuration) -> np.ndarray:
-        ee = configuration.ee
-        e = np.concatenate((self.target_position - ee.position, pin.log3(self.target_rotation @ ee.rotation.T)))
-        e *= self.gain
-        e += self.feedforward
-        return e
+        e, jlog = self.orientation_error(configuration.ee.rotation)
+        out = np.concatenate((self.target_position - configuration.ee.position, e))
+        out *= self.gain
+        out[:3] += self.feedforward[:3]
+        out[3:] += jlog.T @ self.feedforward[3:]
+        return out
 
     @property
     def weight(self) -> np.ndarray:
         """(6,) weights of the linear and angular rows (read-only: assign a new array to change them)."""
-        return self._weight
+        return self.terms[ik_kernel.FRAME_WEIGHT:ik_kernel.FRAME_WEIGHT + 6]
 
     @weight.setter
     def weight(self, value) -> None:
-        self._weight = _readonly(_nonnegative("FrameTask.weight", np.array(value, dtype=float).reshape(6)))
-        self._wcol = self._weight[:, None]
+        w = _nonnegative("FrameTask.weight", np.array(value, dtype=float).reshape(6))
+        self._terms[ik_kernel.FRAME_WEIGHT:ik_kernel.FRAME_WEIGHT + 6] = w
 
-    def compute_qp_objective(self, configuration: Configuration) -> Objective:
-        J = configuration.ee.jacobian
-        WJ = self._wcol * J
-        c = self.compute_error(configuration) @ WJ
-        np.negative(c, out=c)
-        return Objective(J.T @ WJ, c)
+    @property
+    def gain(self) -> float:
+        """Feedback gain [1/s]."""
+        return float(self.terms[ik_kernel.FRAME_GAIN])
+
+    @gain.setter
+    def gain(self, value: float) -> None:
+        self._terms[ik_kernel.FRAME_GAIN] = float(_nonnegative("FrameTask.gain", value))
 
     def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
-        return configuration.ee.jacobian
+        J = configuration.ee.jacobian.copy()
+        J[3:] = self.orientation_error(configuration.ee.rotation)[1] @ J[3:]
+        return J
 
 
 class PostureTask(Task):
-    """Pull toward a posture: desired dq = gain * (q_home - q)."""
+    """Pull toward a posture: desired dq = gain * (q_home - q).
+
+    Attributes:
+        terms: What the compiled step reads of this task (read-only, float64, the layout
+            ``ik_kernel.posture_layout``: home, weights, gain), kept current by the setters
+            (and :attr:`home` is a view of it: ``task.home[3] = 0.5`` takes effect).
+    """
 
     def __init__(self, home: np.ndarray, weight: float, gain: float):
-        self._n = len(home)
+        n = self._n = len(home)
+        self._ih, self._iw, self._ig, size = ik_kernel.posture_layout(n)
+        self._terms = np.zeros(size)
+        self.terms = self._terms.view()
+        self.terms.flags.writeable = False
+        self._eye = _readonly(np.eye(n))
         self.home = home
-        self._eye = _readonly(np.eye(self._n))
-        self._gain = float(_nonnegative("PostureTask.gain", gain))
-        self.weight = np.full(self._n, weight)
+        self.gain = gain
+        self.weight = np.full(n, weight)
 
     @property
     def home(self) -> np.ndarray:
-        """(n,) posture target [rad] (assigning copies it as float64)."""
-        return self._home
+        """(n,) posture target [rad] (assigning copies it as float64; a view of :attr:`terms`)."""
+        return self._terms[self._ih:self._iw]
 
     @home.setter
     def home(self, value) -> None:
-        self._home = np.array(value, dtype=float).reshape(self._n)
+        self._terms[self._ih:self._iw] = np.array(value, dtype=float).reshape(self._n)
 
     @property
     def weight(self) -> np.ndarray:
         """(n,) weights per joint (read-only: assign a new array to change them)."""
-        return self._weight
+        return self.terms[self._iw:self._ig]
 
     @weight.setter
     def weight(self, value) -> None:
-        self._weight = _readonly(_nonnegative("PostureTask.weight", np.array(value, dtype=float).reshape(self._n)))
-        self._H = _readonly(np.diag(self._weight))
-        self._wg = _readonly(self._weight * self._gain)
+        self._terms[self._iw:self._ig] = _nonnegative("PostureTask.weight", np.array(value, dtype=float).reshape(self._n))
+        self._H = _readonly(np.diag(self.weight))
 
     @property
     def gain(self) -> float:
         """Posture gain [1/s]."""
-        return self._gain
+        return float(self.terms[self._ig])
 
     @gain.setter
     def gain(self, value: float) -> None:
-        self._gain = float(_nonnegative("PostureTask.gain", value))
-        self._wg = _readonly(self._weight * self._gain)
+        self._terms[self._ig] = float(_nonnegative("PostureTask.gain", value))
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         return self.gain * (self.home - configuration.q)
@@ -391,7 +426,7 @@ class PostureTask(Task):
     def compute_qp_objective(self, configuration: Configuration) -> Objective:
         # J = I: H = W (constant), c = -W e = W gain (q - home)
         c = configuration.q - self.home
-        c *= self._wg
+        c *= self.weight * self.gain
         return Objective(self._H, c)
 
 
@@ -522,6 +557,11 @@ class WorkspaceLimit(Limit):
         np.negative(rate[3 + k:], out=lower[:3])
         return Inequalities(self._G_rows @ Jp, lower, rate[: 3 + k])
 
+    def walls(self) -> np.ndarray:
+        """(6 + k, 4) rows [s | c]: the distance to each wall d = s . p + c [m] (max faces, the k
+        half-spaces, min faces), the compiled step's form of this limit."""
+        return np.hstack([self._S, self._c[:, None]])
+
     def contains(self, p: np.ndarray, tol: float = 0.0) -> bool:
         return bool((p >= self.min - tol).all() and (p <= self.max + tol).all()
                     and (self.normals @ p <= self.offsets + tol).all())
@@ -604,8 +644,8 @@ class DiffIK:
         ik = config.ik
         self.frame_task = FrameTask(ik.position_weight, ik.orientation_weight, min(ik.gain, 1.0 / dt))
         self.posture_task = PostureTask(model.home, ik.posture_weight, ik.posture_gain)
-        self.damping = ik.damping
-        self.hold_deceleration = ik.hold_deceleration
+        self._damping = float(_nonnegative("ik.damping", ik.damping))
+        self._hold_deceleration = float(_nonnegative("ik.hold_deceleration", ik.hold_deceleration))
         self.workspace = WorkspaceLimit(config.workspace)
         self.box_limits: tuple[Limit, ...] = (
             JointVelocityLimit(model.velocity),
@@ -615,9 +655,8 @@ class DiffIK:
         n = model.n
         self._n = n
         self._zero3 = _readonly(np.zeros(3))
-        # the compiled kernels' constants, packed (see ik_kernel.assemble) ...
-        self._const = ik_kernel.pack_constants(dt, model.upper, model.lower, model.acceleration, model.velocity,
-                                               np.hstack([self.workspace._S, self.workspace._c[:, None]]))
+        self._eye3 = _readonly(np.eye(3))
+        self._pack_constants()  # the compiled kernels' constants (see ik_kernel.assemble) ...
         # ... and their output, one buffer (proxsuite copies what it is given). One set of
         # inequality rows for proxsuite: the k workspace rows, then the joint box as identity
         # rows (2.6 us a solve faster than proxsuite's own box argument here). H, g, C, lu and
@@ -648,6 +687,32 @@ class DiffIK:
         self.failures = 0
         self.soft_solves = 0
         self.solves = 0
+
+    def _pack_constants(self) -> None:
+        m = self.model
+        self._const = ik_kernel.pack_constants(self.dt, m.upper, m.lower, m.acceleration, m.velocity,
+                                               self.workspace.walls(), self._damping,
+                                               self.dt * self._hold_deceleration, self.workspace.brake)
+
+    @property
+    def damping(self) -> float:
+        """Weight of || dq ||^2 in the cost (>= 0)."""
+        return self._damping
+
+    @damping.setter
+    def damping(self, value: float) -> None:
+        self._damping = float(_nonnegative("DiffIK.damping", value))
+        self._pack_constants()
+
+    @property
+    def hold_deceleration(self) -> float:
+        """While holding, the share of each joint's acceleration limit the brake uses, in [0, 1]."""
+        return self._hold_deceleration
+
+    @hold_deceleration.setter
+    def hold_deceleration(self, value: float) -> None:
+        self._hold_deceleration = float(_nonnegative("DiffIK.hold_deceleration", value))
+        self._pack_constants()
 
     def reset(self) -> None:
         """Forget the warm start (a fresh solver): replays start identical."""
@@ -735,8 +800,11 @@ class DiffIK:
                                   "walls in Cartesian space: [workspace] halfspaces")
         self._extra_tasks = tuple(t for t in self.tasks if t is not self.frame_task and t is not self.posture_task)
         self._extra_limits = extra_limits
-        self._w6 = None if self.frame_task in self.tasks else _readonly(np.zeros(6))
-        self._wp = None if self.posture_task in self.tasks else _readonly(np.zeros(self.model.n))
+        # a built-in task taken out of the tuple: the kernel reads zero weights for it
+        self._frame_terms = self.frame_task.terms if self.frame_task in self.tasks else _readonly(
+            np.zeros(ik_kernel.FRAME_SIZE))
+        self._posture_terms = self.posture_task.terms if self.posture_task in self.tasks else _readonly(
+            np.zeros(self.posture_task.terms.size))
 
     def _extras(self, configuration: Configuration, tracking: bool) -> None:
         """The other tasks' objectives and the other limits' boxes, into the assembled QP."""
@@ -799,15 +867,13 @@ class DiffIK:
 
     def _assemble_at(self, q: np.ndarray, dq: np.ndarray, ee: EEKinematics, tracking: bool,
                      ddq: np.ndarray | None) -> None:
-        # the tasks' fields read directly (same module): their properties cost ~50 ns each here
-        ft, pt = self.frame_task, self.posture_task
-        rot_err = pin.log3(ft._R.dot(ee.rotation.T)) if tracking else self._zero3  # .dot: 0.4 us less than @
+        if tracking:
+            rot_err, jlog = self.frame_task.orientation_error(ee.rotation)
+        else:
+            rot_err, jlog = self._zero3, self._eye3
         dv_lo, dv_hi = self.box_limits[1].window(ddq, self.dt)
-        ik_kernel.assemble(
-            ee.jacobian, ee.position, rot_err, ft._p, ft._ff, ft.gain, q, dq, dv_lo, dv_hi, tracking,
-            ft._weight if self._w6 is None else self._w6, pt._weight if self._wp is None else self._wp,
-            pt._gain, pt._home, self.damping,
-            self.dt * self.hold_deceleration, self.workspace.brake, self._const, self._out)
+        ik_kernel.assemble(ee.jacobian, ee.position, rot_err, jlog, q, dq, dv_lo, dv_hi, tracking,
+                           self._frame_terms, self._posture_terms, self._const, self._out)
         if self._extra_tasks or self._extra_limits:
             self._extras(Configuration(q, dq, ee, ddq), tracking)
 

@@ -41,24 +41,34 @@ def test_jacobian_matches_finite_differences(robot):
 
 
 def test_frame_task_error_jacobian_is_consistent(robot):
-    """The task's error decreases at the rate its Jacobian predicts (d e / d dq = -gain J dt)."""
+    """The task's error moves at the rate its Jacobian predicts, the orientation rows included, far from
+    the target too (d e / d dq = -gain J, the angular rows in log coordinates: Jlog3 J_w); and the
+    target's own angular velocity moves the error at the rate its feedforward term says."""
     cfg, model = robot
     ik = DiffIK(model, cfg, 1 / 500)
     rng = np.random.default_rng(2)
-    q = _random_q(model, rng)
-    p, R = model.fk(_random_q(model, rng))
-    ik.frame_task.set_target(p, R)
-    c = Configuration(q, np.zeros(model.n), model.kinematics(q))
-    e0 = ik.frame_task.compute_error(c)
-    J = ik.frame_task.compute_jacobian(c)
     h = 1e-7
-    for i in range(model.n):
-        dqi = np.zeros(model.n)
-        dqi[i] = h
-        c1 = Configuration(q + dqi, np.zeros(model.n), model.kinematics(q + dqi))
-        de = (ik.frame_task.compute_error(c1) - e0) / h
-        # position rows exactly -gain * J; rotation rows to first order near the target only
-        np.testing.assert_allclose(de[:3], -ik.frame_task.gain * J[:3, i], atol=1e-3 * ik.frame_task.gain)
+    for _ in range(5):
+        q = _random_q(model, rng)
+        p, R = model.fk(_random_q(model, rng))  # a target far away (angles up to pi)
+        ik.frame_task.set_target(p, R)
+        c = Configuration(q, np.zeros(model.n), model.kinematics(q))
+        e0 = ik.frame_task.compute_error(c)
+        J = ik.frame_task.compute_jacobian(c)
+        assert np.abs(J[3:] - c.ee.jacobian[3:]).max() > 1e-3  # not the plain Jacobian away from the target
+        for i in range(model.n):
+            dqi = np.zeros(model.n)
+            dqi[i] = h
+            c1 = Configuration(q + dqi, np.zeros(model.n), model.kinematics(q + dqi))
+            de = (ik.frame_task.compute_error(c1) - e0) / h
+            np.testing.assert_allclose(de, -ik.frame_task.gain * J[:, i], atol=1e-4 * ik.frame_task.gain)
+        # the target turning at w: the error moves at jlog^T w, the feedforward's angular term
+        w = rng.normal(size=3)
+        ik.frame_task.set_target(p, pin.exp3(w * h) @ R)
+        de = (ik.frame_task.compute_error(c) - e0) / (h * ik.frame_task.gain)  # d log3(E) / dt
+        ik.frame_task.set_target(p, R, np.concatenate([np.zeros(3), w]))
+        ff = ik.frame_task.compute_error(c) - e0  # the feedforward's share of the error
+        np.testing.assert_allclose(de[3:], ff[3:], atol=1e-5)
 
 
 def test_qp_matches_the_qpsolvers_reference_and_respects_every_limit(robot):
@@ -352,7 +362,7 @@ def test_the_kernels_still_build_where_numba_has_nowhere_to_cache():
         "import numpy as np\n"
         "from teledex_rt import ik_kernel as k\n"
         "q = np.zeros(2); out = np.empty(2)\n"
-        "c = k.pack_constants(0.5, q + 1, q - 1, np.ones(2), np.ones(2), np.zeros((6, 4)))\n"
+        "c = k.pack_constants(0.5, q + 1, q - 1, np.ones(2), np.ones(2), np.zeros((6, 4)), 0.0, 0.0, 0.0)\n"
         "assert k.integrate(np.ones(2), -q - 1, q + 1, q, 0.5, c, out, np.empty(2))\n"
         "print(out.tolist(), k.assemble.signatures != [])\n"
     )
