@@ -297,7 +297,7 @@ def test_compiled_qp_follows_weights_gains_and_posture_changes():
 def test_the_control_path_never_compiles_and_takes_any_float_input():
     """The compiled functions are built at import; targets given as lists, float32, read-only or
     strided arrays are taken as they are, without a compile (a 0.5 s stall) or an error mid-loop."""
-    from teledex_rt import ik_kernel
+    from teledex_rt.ik import kernel as ik_kernel
 
     cfg = ControllerConfig.load("panda")
     model = KinematicModel(cfg.model, cfg.limits)
@@ -360,7 +360,7 @@ def test_the_kernels_still_build_where_numba_has_nowhere_to_cache():
         "impl = getattr(c, 'CacheImpl', None) or c._CacheImpl\n"  # (numba < 0.61: _CacheImpl)
         "impl._locator_classes = []\n"  # what numba sees when nothing is writable
         "import numpy as np\n"
-        "from teledex_rt import ik_kernel as k\n"
+        "from teledex_rt.ik import kernel as k\n"
         "q = np.zeros(2); out = np.empty(2)\n"
         "c = k.pack_constants(0.5, q + 1, q - 1, np.ones(2), np.ones(2), np.zeros((6, 4)), 0.0, 0.0, 0.0)\n"
         "assert k.integrate(np.ones(2), -q - 1, q + 1, q, 0.5, c, out, np.empty(2))\n"

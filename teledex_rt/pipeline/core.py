@@ -1,4 +1,4 @@
-"""The arm pipeline: samples -> filter -> mapping -> trajectory -> IK -> joint command.
+"""The arm pipeline itself: samples -> filter -> mapping -> trajectory -> IK -> joint command.
 
 :class:`Pipeline` is clock-free: samples and link events are fed in order
 (:meth:`on_sample`, :meth:`on_event`) and :meth:`tick` is called at control
@@ -13,153 +13,25 @@ Stale stream, disconnect, deadman release and gated tracking jumps lead to
 
 from __future__ import annotations
 
-import enum
 import logging
 import math
 import time
-from dataclasses import dataclass, field
-from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
 
-from .config import ControllerConfig
-from .errors import ConfigError
-from .filter import FilterConfig, FilterStatus, PoseFilter
-from .ik import DiffIK, IKStatus, KinematicModel
-from .mapping import Mapping
-from .trajectory import CartesianTrajectory, TrajectoryStatus
-from .types import LinkEvent, Sample
+from ..config import ControllerConfig
+from ..errors import ConfigError
+from ..filter import FilterConfig, FilterStatus, PoseFilter
+from ..ik import DiffIK, IKStatus, KinematicModel
+from ..mapping import Mapping
+from ..trajectory import CartesianTrajectory, TrajectoryStatus
+from ..types import LinkEvent, Sample
+from .operator import OperatorModes
+from .supervisor import FRAME_PERIOD, HALT, TARGET_STEP, TRANSITIONS, Reason, Status
+from .tick import Counters, Tick, Timings, rotation_to_quat_wxyz
 
-log = logging.getLogger(__name__)
-
-
-FRAME_PERIOD = 1.0 / 60.0  #: [s] the app's pose rate (ARKit): a sample later than 1.5 of these is missed
-TARGET_STEP = 0.01  #: [s] the target's velocity is mapped as the difference of two mapped poses this far apart
-
-
-class Status(str, enum.Enum):
-    IDLE = "idle"
-    TRACKING = "tracking"
-    HOLD = "hold"
-
-
-class Reason(enum.StrEnum):
-    """Why the supervisor is in its state (the tick's ``reason``). A :meth:`Pipeline.halt` carries the
-    robot's own text instead (its fault, or "stopping")."""
-
-    NONE = ""
-    WAITING = "waiting for the phone"
-    PHONE_DISCONNECTED = "phone disconnected"
-    RESUMED = "resumed: press to move"
-    DEADMAN_RELEASED = "deadman released"
-    DISENGAGED = "disengaged"
-    TRACKING_JUMP = "tracking jump"
-    STALE = "stale stream"
-    DISCONNECT = "disconnect"
-    RECONNECT = "reconnect"
-
-
-_HOLDS = frozenset({Reason.DEADMAN_RELEASED, Reason.DISENGAGED, Reason.TRACKING_JUMP, Reason.STALE, Reason.DISCONNECT,
-                    Reason.RECONNECT})
-HALT = "halt"  #: in TRANSITIONS: a halt's own text
-#: every transition the supervisor makes, (from, to) -> the reasons it gives; nothing else happens
-TRANSITIONS: dict[tuple[Status, Status], frozenset] = {
-    (Status.IDLE, Status.IDLE): frozenset({Reason.PHONE_DISCONNECTED, Reason.RESUMED}),
-    (Status.IDLE, Status.TRACKING): frozenset({Reason.NONE}),  # a press (an edge), the stream fresh
-    (Status.HOLD, Status.TRACKING): frozenset({Reason.NONE}),  # a press after the hold
-    (Status.TRACKING, Status.TRACKING): frozenset({Reason.NONE}),  # re-anchored (a restarted filter, a mode)
-    (Status.TRACKING, Status.HOLD): _HOLDS | {HALT},
-    (Status.HOLD, Status.HOLD): _HOLDS | {HALT},  # another reason while braking
-    (Status.IDLE, Status.HOLD): frozenset({HALT}),
-    (Status.HOLD, Status.IDLE): frozenset({Reason.DEADMAN_RELEASED, Reason.RESUMED}),  # at rest; after a halt
-}
-
-
-def rotation_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
-    out = pin.Quaternion(R).coeffs()[_WXYZ]  # coeffs: x, y, z, w
-    if out[0] < 0:
-        np.negative(out, out=out)
-    return out
-
-
-_WXYZ = np.array([3, 0, 1, 2])
-
-
-class Timings(NamedTuple):
-    """Per-stage compute time of one tick [s]."""
-
-    trajectory: float = 0.0
-    ik: float = 0.0
-    qp: float = 0.0
-    total: float = 0.0
-
-
-class Tick(NamedTuple):
-    """One control tick's output (base frame); immutable (a named tuple: cheap to build at 1 kHz).
-
-    Attributes:
-        t: Tick time [s] (wall clock live, trace time in replay).
-        q: Commanded joint positions [rad]. dq: commanded velocities [rad/s].
-        ee_pos: EE position at q [m]; ee_quat: its orientation (w, x, y, z).
-        target_pos: Reference position the IK tracked [m] (None when not tracking).
-        status: idle | tracking | hold. reason: why (for hold/idle).
-        ik_fallback: The QP failed this tick and the safe command was used.
-        timings: Compute times (not part of the deterministic output).
-    """
-
-    t: float
-    q: np.ndarray
-    dq: np.ndarray
-    ee_pos: np.ndarray
-    ee_quat: np.ndarray
-    target_pos: np.ndarray | None
-    status: Status
-    reason: str
-    ik_fallback: bool
-    timings: Timings = Timings()
-    hand_q: np.ndarray | None = None  #: finger joint command [rad] (dexterous mode), else None
-
-    def robot_command(self) -> tuple[np.ndarray, np.ndarray]:
-        """(q, dq) for the robot: the arm's, then the hand's (its dq 0: a position command)."""
-        if self.hand_q is None:
-            return self.q, self.dq
-        return np.concatenate([self.q, self.hand_q]), np.concatenate([self.dq, np.zeros(len(self.hand_q))])
-
-    def to_json(self) -> dict:
-        """The TICKS line: {"t", "q", "dq", "ee_pos", "ee_quat", "target_pos", "status", "reason"[, "hand_q"]}."""
-        out = {
-            "t": self.t,
-            "q": self.q.tolist(),
-            "dq": self.dq.tolist(),
-            "ee_pos": self.ee_pos.tolist(),
-            "ee_quat": self.ee_quat.tolist(),
-            "target_pos": None if self.target_pos is None else self.target_pos.tolist(),
-            "status": self.status.value,
-            "reason": self.reason,
-        }
-        if self.hand_q is not None:
-            out["hand_q"] = self.hand_q.tolist()
-        return out
-
-
-@dataclass
-class Counters:
-    """What happened so far (for summaries and tests)."""
-
-    samples: int = 0
-    gated: int = 0
-    jumps: int = 0
-    engagements: int = 0
-    holds: dict = field(default_factory=dict)
-    ik_fallbacks: int = 0
-    trajectory_errors: int = 0
-    enable_presses: int = 0  #: released -> pressed edges of the enable input (the robot's fault recovery)
-
-    def holds_text(self) -> str:
-        """The holds as a person reads them: "tracking jump x1, stale stream x2" (or "none")."""
-        return ", ".join(f"{k} x{v}" for k, v in self.holds.items()) or "none"
+log = logging.getLogger("teledex_rt.pipeline")
 
 
 class Pipeline:
@@ -193,10 +65,11 @@ class Pipeline:
         self.mapping = Mapping(config.mapping)
         self.filter = PoseFilter(self.filter_config)
         self.sup = config.supervisor
+        self.operator = OperatorModes(config.operator)
         self.hand = None
         if config.hand is not None:
-            from .hand import Retargeter
-            from .sim import resolve_hand_config
+            from ..hand import Retargeter
+            from ..sim import resolve_hand_config
 
             self.hand = Retargeter.from_config(resolve_hand_config(config))
         self.reset()
@@ -225,9 +98,7 @@ class Pipeline:
         self.filter.reset()
         self.ik.reset()
         self.counters = Counters()
-        self._op_prev: dict[str, bool] = {}
-        self._op_conn: int | None = None
-        self.modes = {"slow": False, "lock_translation": False, "lock_rotation": False, "hand": False}
+        self.operator.reset()
         self._apply_modes()
         self.hand_q: np.ndarray | None = None
         if self.hand is not None:
@@ -360,6 +231,11 @@ class Pipeline:
         if pending is not None and self.status == Status.TRACKING:
             self._set_target(*pending)
 
+    @property
+    def modes(self) -> dict[str, bool]:
+        """The operator modes (``slow``, ``lock_translation``, ``lock_rotation``, ``hand``) -> on."""
+        return self.operator.modes
+
     def _apply_modes(self) -> None:
         m = self.modes
         self.mapping.speed = self.config.operator.slow_scale if m["slow"] else 1.0
@@ -367,32 +243,8 @@ class Pipeline:
         self.mapping.hold_rotation = m["lock_rotation"]
 
     def _operator(self, s: Sample) -> None:
-        """[operator] bindings: modes and re-anchoring from the phone's inputs (edges per connection)."""
-        op = self.config.operator
-        bound = [(k, getattr(op, k)) for k in ("slow", "lock_translation", "lock_rotation", "reanchor", "hand")
-                 if getattr(op, k)]
-        if not bound:
-            return
-        fresh = s.conn != self._op_conn
-        self._op_conn = s.conn
-        changed = False
-        for key, inp in bound:
-            v = bool(getattr(s, inp))
-            was = self._op_prev.get(inp, v) if not fresh else v  # a new connection: its state is the baseline
-            self._op_prev[inp] = v
-            if key == "reanchor":
-                if v and not was:
-                    changed = True
-                continue
-            if inp == "toggle":  # the app's latched switch: on = the mode is on
-                new = v
-            else:
-                new = (not self.modes[key]) if (v and not was) else self.modes[key]
-            if new != self.modes[key]:
-                self.modes[key] = new
-                changed = True
-                log.info("operator: %s %s", key, "on" if new else "off")
-        if changed:
+        """[operator] bindings: modes and re-anchoring from the phone's inputs."""
+        if self.operator.update(s):
             self._apply_modes()
             if self.status == Status.TRACKING:  # re-anchor: the new mode starts from here, no jump
                 self._engage(s.t)
