@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +27,32 @@ def _presets(folder: Path) -> list[str]:
     return sorted(p.stem for p in folder.glob("*.toml")) if folder.is_dir() else []
 
 
+def _num(x: float) -> str:
+    """A number as a short text: 1e-06 -> "1e-6", 1000.0 -> "1000", math.pi -> "pi"."""
+    if x == math.pi:
+        return "pi"
+    return re.sub(r"e\+?(-?)0*(\d)", r"e\1\2", f"{x:g}")
+
+
+def check_number(name: str, value: object, lo: float, hi: float, unit: str = "", lo_open: bool = False) -> float:
+    """``value`` as a float when it is a finite number (not a bool) in [lo, hi] (``lo_open``: (lo, hi]),
+    else a ConfigError naming ``name``, the value and the range (with its unit). The one number check
+    of every config file (controllers, filters, recording settings)."""
+    ok = (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+          and (value > lo if lo_open else value >= lo) and value <= hi)
+    if not ok:
+        raise ConfigError(name, value, f"a number in {'(' if lo_open else '['}{_num(lo)}, {_num(hi)}]"
+                                       f"{' ' + unit if unit else ''}")
+    return float(value)
+
+
+def check_integer(name: str, value: object, lo: int, hi: int, unit: str = "") -> int:
+    """``value`` when it is an int (not a bool) in [lo, hi], else a ConfigError naming ``name``."""
+    if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
+        raise ConfigError(name, value, f"an integer in [{lo}, {hi}]{' ' + unit if unit else ''}")
+    return value
+
+
 def load_toml(name_or_path: str | os.PathLike, folder: Path, what: str) -> tuple[dict, Path]:
     """Read ``folder/<name>.toml`` or a path ending in .toml."""
     s = os.fspath(name_or_path)
@@ -34,8 +61,10 @@ def load_toml(name_or_path: str | os.PathLike, folder: Path, what: str) -> tuple
     if not path.is_file():
         if given_path:
             why = "a directory, not a file" if path.is_dir() else "no such file"
-            raise ConfigError(what, s, f"a .toml file that exists ({why}), or one of {', '.join(_presets(folder))}")
-        raise ConfigError(what, s, f"one of {', '.join(_presets(folder)) or '(none found)'} or a path to a .toml file")
+            raise ConfigError(what, s, f"a .toml file that exists ({why}), or one of "
+                                       f"{', '.join(map(repr, _presets(folder)))} (in {folder})")
+        raise ConfigError(what, s, f"one of {', '.join(map(repr, _presets(folder))) or '(none found)'} (in {folder}) "
+                                   "or a path to a .toml file")
     try:
         with open(path, "rb") as f:
             return tomllib.load(f), path
@@ -66,19 +95,11 @@ class Table:
     def number(self, key: str, default: float | None, lo: float, hi: float, unit: str = "",
                lo_open: bool = False) -> float:
         self.used.add(key)
-        v = self.data.get(key, default)
-        ok = (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-              and (v > lo if lo_open else v >= lo) and v <= hi)
-        if not ok:
-            raise ConfigError(self._name(key), v, f"a number in {'(' if lo_open else '['}{lo}, {hi}]{' ' + unit if unit else ''}")
-        return float(v)
+        return check_number(self._name(key), self.data.get(key, default), lo, hi, unit, lo_open)
 
     def integer(self, key: str, default: int, lo: int, hi: int) -> int:
         self.used.add(key)
-        v = self.data.get(key, default)
-        if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
-            raise ConfigError(self._name(key), v, f"an integer in [{lo}, {hi}]")
-        return v
+        return check_integer(self._name(key), self.data.get(key, default), lo, hi)
 
     def string(self, key: str, default: str | None, choices: tuple[str, ...] | None = None) -> str:
         self.used.add(key)
