@@ -351,7 +351,8 @@ class ControllerConfig:
 
     @staticmethod
     def load(name_or_path: str | os.PathLike) -> "ControllerConfig":
-        """Load ``controllers/<name>.toml`` or a .toml path.
+        """Load ``controllers/<name>.toml`` or a .toml path: each section read by its own reader below,
+        every key checked, an unknown key an error.
 
         Raises:
             ConfigError: naming the field, the value and the allowed range.
@@ -360,142 +361,171 @@ class ControllerConfig:
         top = Table(data, "")
         name = top.string("name", path.stem)
         rate = top.number("rate", 500.0, 50.0, 4000.0, "Hz")
-
-        t = top.sub("model")
-        joints = t.strings("joints", None)
-        if not joints:
-            raise ConfigError("model.joints", joints, "at least one joint name")
-        n = len(joints)
-        locked_t = t.sub("locked")
-        locked = {k: locked_t.number(k, None, -100.0, 100.0, "rad or m") for k in list(locked_t.data)}
-        model = ModelSpec(
-            source=t.string("source", None),
-            base_dir=str(path.parent),
-            base_frame=t.string("base_frame", ""),
-            ee_frame=t.string("ee_frame", None),
-            ee_offset=t.vector("ee_offset", [0.0, 0.0, 0.0], 3, -1.0, 1.0, "m"),
-            joints=joints,
-            home=t.vector("home", None, n, -100.0, 100.0, "rad"),
-            locked=locked,
-        )
-        t.finish()
-
-        t = top.sub("limits")
-        limits = LimitSpec(
-            lower=t.vector("lower", None, n, -100.0, 100.0, "rad"),
-            upper=t.vector("upper", None, n, -100.0, 100.0, "rad"),
-            margin=t.number("margin", 0.02, 0.0, 0.5, "rad"),
-            velocity=t.vector("velocity", None, n, 1e-3, 50.0, "rad/s"),
-            velocity_scale=t.number("velocity_scale", 0.5, 0.01, 1.0),
-            acceleration=t.vector("acceleration", 10.0, n, 1e-2, 1000.0, "rad/s^2"),
-            jerk=t.vector("jerk", None, n, 1.0, 1e6, "rad/s^3"),
-        )
-        t.finish()
-
-        t = top.sub("workspace")
-        wmin = t.vector("min", None, 3, -10.0, 10.0, "m")
-        wmax = t.vector("max", None, 3, -10.0, 10.0, "m")
-        if (wmin >= wmax).any():
-            raise ConfigError("workspace.max", wmax.tolist(), f"greater than workspace.min = {wmin.tolist()} on every axis")
-        hs = t.matrix("halfspaces", [[0.0, 0.0, 0.0, 1.0]], None, 4) if t.has("halfspaces") else np.zeros((0, 4))
-        if len(hs) and (np.linalg.norm(hs[:, :3], axis=1) < 1e-9).any():
-            raise ConfigError("workspace.halfspaces", hs.tolist(), "rows [nx, ny, nz, d] with a non-zero normal")
-        workspace = WorkspaceSpec(wmin, wmax, hs, t.number("brake_acceleration", 1.5, 0.05, 50.0, "m/s^2"))
-        t.finish()
-
-        t = top.sub("trajectory")
-        trajectory = TrajectorySpec(
-            max_velocity=t.number("max_velocity", 0.8, 1e-3, 5.0, "m/s"),
-            max_acceleration=t.number("max_acceleration", 3.0, 1e-2, 100.0, "m/s^2"),
-            max_jerk=t.number("max_jerk", 80.0, 1e-1, 5000.0, "m/s^3"),
-            max_angular_velocity=t.number("max_angular_velocity", 2.5, 1e-3, 20.0, "rad/s"),
-            max_angular_acceleration=t.number("max_angular_acceleration", 20.0, 1e-2, 500.0, "rad/s^2"),
-            max_angular_jerk=t.number("max_angular_jerk", 250.0, 1e-1, 20000.0, "rad/s^3"),
-        )
-        t.finish()
-
-        t = top.sub("ik")
-        ik = IKSpec(
-            position_weight=t.number("position_weight", 1.0, 0.0, 1e6),
-            orientation_weight=t.number("orientation_weight", 0.2, 0.0, 1e6),
-            posture_weight=t.number("posture_weight", 1e-3, 0.0, 1e3),
-            posture_gain=t.number("posture_gain", 1.0, 0.0, 100.0, "1/s"),
-            damping=t.number("damping", 1e-5, 1e-12, 1.0),
-            gain=t.number("gain", 40.0, 0.0, 1000.0, "1/s"),
-            hold_deceleration=t.number("hold_deceleration", 0.5, 0.01, 1.0),
-        )
-        t.finish()
-
-        t = top.sub("mapping")
-        locks = t.strings("lock_position", [])
-        for ax in locks:
-            if ax not in ("x", "y", "z"):
-                raise ConfigError("mapping.lock_position", list(locks), 'a list of "x", "y", "z"')
-        ho = t.vector("hand_offset", None, 3, -2.0, 2.0, "m")
-        hand_rpy = t.vector("hand_rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad")
-        mount = t.string("mount", "")
-        if mount:
-            if ho is not None or "hand_rpy" in t.data:
-                raise ConfigError("mapping.mount", mount, "either mount or hand_offset/hand_rpy, not both")
-            ho, hand_rpy = mount_offset(mount, path.parent)
-        mapping = MappingSpec(
-            frame=t.string("frame", "paper", ("paper", "world")),
-            alignment=rpy_matrix(t.vector("alignment_rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad")),
-            scale=t.number("scale", 1.0, 0.01, 10.0),
-            rotation_scale=t.number("rotation_scale", 1.0, 0.0, 5.0),
-            lock_position=locks,
-            lock_rotation=t.boolean("lock_rotation", False),
-            hand_offset=ho,
-            hand_rotation=rpy_matrix(hand_rpy),
-        )
-        t.finish()
-
-        t = top.sub("supervisor")
-        supervisor = SupervisorSpec(
-            enable=t.string("enable", "button", ("always", "toggle", "button")),
-            stale_after=t.number("stale_after", 0.2, 0.01, 10.0, "s"),
-            jump_hold=t.number("jump_hold", 0.5, 0.0, 10.0, "s"),
-        )
-        t.finish()
-
-        t = top.sub("sim")
-        sim = SimSpec(
-            kp=t.vector("kp", 2000.0, n, 1e-3, 1e6, "N m/rad"),
-            kv=t.vector("kv", 100.0, n, 0.0, 1e5, "N m s/rad"),
-            armature=t.vector("armature", 0.1, n, 0.0, 100.0, "kg m^2"),
-            floor_height=t.number("floor_height", 0.0, -10.0, 10.0, "m") if "floor_height" in t.data else None,
-        )
-        t.finish()
-
-        hand = None
-        if top.has("hand"):
-            t = top.sub("hand")
-            hs = t.sub("sim")
-            hand = HandMountSpec(
-                config=t.string("config", None),
-                parent=t.string("parent", None),
-                xyz=t.vector("xyz", [0.0, 0.0, 0.0], 3, -1.0, 1.0, "m"),
-                rpy=t.vector("rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad"),
-                kp=hs.number("kp", 3.0, 1e-4, 1e5, "N m/rad"),
-                kv=hs.number("kv", 0.1, 0.0, 1e4, "N m s/rad"),
-                armature=hs.number("armature", 0.001, 0.0, 10.0, "kg m^2"),
-            )
-            hs.finish()
-            t.finish()
-        t = top.sub("operator")
-        binds = {}
-        for key in ("slow", "lock_translation", "lock_rotation", "reanchor", "hand"):
-            v = t.string(key, "", ("", *OPERATOR_INPUTS))
-            if v and v == supervisor.enable:
-                raise ConfigError(f"operator.{key}", v, f'an input other than "{v}" (it engages the robot: [supervisor] enable)')
-            if v and v in binds.values():
-                other = next(k for k, b in binds.items() if b == v)
-                raise ConfigError(f"operator.{key}", v, f"an input not already bound to operator.{other}")
-            binds[key] = v
-        operator = OperatorSpec(slow=binds["slow"], slow_scale=t.number("slow_scale", 0.3, 0.05, 1.0),
-                                lock_translation=binds["lock_translation"], lock_rotation=binds["lock_rotation"],
-                                reanchor=binds["reanchor"], hand=binds["hand"])
-        t.finish()
+        here = path.parent
+        model = _section(top, "model", _read_model, str(here))
+        n = len(model.joints)
+        limits = _section(top, "limits", _read_limits, n)
+        workspace = _section(top, "workspace", _read_workspace)
+        trajectory = _section(top, "trajectory", _read_trajectory)
+        ik = _section(top, "ik", _read_ik)
+        mapping = _section(top, "mapping", _read_mapping, here)
+        supervisor = _section(top, "supervisor", _read_supervisor)
+        sim = _section(top, "sim", _read_sim, n)
+        hand = _section(top, "hand", _read_hand) if top.has("hand") else None
+        operator = _section(top, "operator", _read_operator, supervisor.enable)
         top.finish()
         return ControllerConfig(name, str(path), model, limits, workspace, trajectory, ik, mapping, supervisor,
                                 sim, rate, hand, operator)
+
+
+def _section(top: Table, key: str, read, *args):
+    """``read(table, *args)`` of the ``[key]`` table; then no key of it may be left unread."""
+    t = top.sub(key)
+    spec = read(t, *args)
+    t.finish()
+    return spec
+
+
+def _read_model(t: Table, base_dir: str) -> ModelSpec:
+    """[model]: the model file, frames, joints, home [rad], locked joints [rad or m]."""
+    joints = t.strings("joints", None)
+    if not joints:
+        raise ConfigError("model.joints", joints, "at least one joint name")
+    locked = _section(t, "locked", lambda lt: {k: lt.number(k, None, -100.0, 100.0, "rad or m") for k in list(lt.data)})
+    return ModelSpec(
+        source=t.string("source", None),
+        base_dir=base_dir,
+        base_frame=t.string("base_frame", ""),
+        ee_frame=t.string("ee_frame", None),
+        ee_offset=t.vector("ee_offset", [0.0, 0.0, 0.0], 3, -1.0, 1.0, "m"),
+        joints=joints,
+        home=t.vector("home", None, len(joints), -100.0, 100.0, "rad"),
+        locked=locked,
+    )
+
+
+def _read_limits(t: Table, n: int) -> LimitSpec:
+    """[limits]: the joints' position [rad], velocity [rad/s], acceleration [rad/s^2], jerk [rad/s^3]."""
+    return LimitSpec(
+        lower=t.vector("lower", None, n, -100.0, 100.0, "rad"),
+        upper=t.vector("upper", None, n, -100.0, 100.0, "rad"),
+        margin=t.number("margin", 0.02, 0.0, 0.5, "rad"),
+        velocity=t.vector("velocity", None, n, 1e-3, 50.0, "rad/s"),
+        velocity_scale=t.number("velocity_scale", 0.5, 0.01, 1.0),
+        acceleration=t.vector("acceleration", 10.0, n, 1e-2, 1000.0, "rad/s^2"),
+        jerk=t.vector("jerk", None, n, 1.0, 1e6, "rad/s^3"),
+    )
+
+
+def _read_workspace(t: Table) -> WorkspaceSpec:
+    """[workspace]: the box [m], half-spaces [nx, ny, nz, d], the braking deceleration [m/s^2]."""
+    wmin = t.vector("min", None, 3, -10.0, 10.0, "m")
+    wmax = t.vector("max", None, 3, -10.0, 10.0, "m")
+    if (wmin >= wmax).any():
+        raise ConfigError("workspace.max", wmax.tolist(), f"greater than workspace.min = {wmin.tolist()} on every axis")
+    hs = t.matrix("halfspaces", [[0.0, 0.0, 0.0, 1.0]], None, 4) if t.has("halfspaces") else np.zeros((0, 4))
+    if len(hs) and (np.linalg.norm(hs[:, :3], axis=1) < 1e-9).any():
+        raise ConfigError("workspace.halfspaces", hs.tolist(), "rows [nx, ny, nz, d] with a non-zero normal")
+    return WorkspaceSpec(wmin, wmax, hs, t.number("brake_acceleration", 1.5, 0.05, 50.0, "m/s^2"))
+
+
+def _read_trajectory(t: Table) -> TrajectorySpec:
+    """[trajectory]: the Cartesian reference's velocity, acceleration and jerk limits."""
+    return TrajectorySpec(
+        max_velocity=t.number("max_velocity", 0.8, 1e-3, 5.0, "m/s"),
+        max_acceleration=t.number("max_acceleration", 3.0, 1e-2, 100.0, "m/s^2"),
+        max_jerk=t.number("max_jerk", 80.0, 1e-1, 5000.0, "m/s^3"),
+        max_angular_velocity=t.number("max_angular_velocity", 2.5, 1e-3, 20.0, "rad/s"),
+        max_angular_acceleration=t.number("max_angular_acceleration", 20.0, 1e-2, 500.0, "rad/s^2"),
+        max_angular_jerk=t.number("max_angular_jerk", 250.0, 1e-1, 20000.0, "rad/s^3"),
+    )
+
+
+def _read_ik(t: Table) -> IKSpec:
+    """[ik]: the tasks' weights and gains [1/s], the damping, the hold's deceleration share."""
+    return IKSpec(
+        position_weight=t.number("position_weight", 1.0, 0.0, 1e6),
+        orientation_weight=t.number("orientation_weight", 0.2, 0.0, 1e6),
+        posture_weight=t.number("posture_weight", 1e-3, 0.0, 1e3),
+        posture_gain=t.number("posture_gain", 1.0, 0.0, 100.0, "1/s"),
+        damping=t.number("damping", 1e-5, 1e-12, 1.0),
+        gain=t.number("gain", 40.0, 0.0, 1000.0, "1/s"),
+        hold_deceleration=t.number("hold_deceleration", 0.5, 0.01, 1.0),
+    )
+
+
+def _read_mapping(t: Table, here: Path) -> MappingSpec:
+    """[mapping]: the phone's frame to the robot's base: frame, alignment [rad], scales, locks, the hand
+    offset [m] and rotation [rad] (or a mount's)."""
+    locks = t.strings("lock_position", [])
+    for ax in locks:
+        if ax not in ("x", "y", "z"):
+            raise ConfigError("mapping.lock_position", list(locks), 'a list of "x", "y", "z"')
+    ho = t.vector("hand_offset", None, 3, -2.0, 2.0, "m")
+    hand_rpy = t.vector("hand_rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad")
+    mount = t.string("mount", "")
+    if mount:
+        if ho is not None or "hand_rpy" in t.data:
+            raise ConfigError("mapping.mount", mount, "either mount or hand_offset/hand_rpy, not both")
+        ho, hand_rpy = mount_offset(mount, here)
+    return MappingSpec(
+        frame=t.string("frame", "paper", ("paper", "world")),
+        alignment=rpy_matrix(t.vector("alignment_rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad")),
+        scale=t.number("scale", 1.0, 0.01, 10.0),
+        rotation_scale=t.number("rotation_scale", 1.0, 0.0, 5.0),
+        lock_position=locks,
+        lock_rotation=t.boolean("lock_rotation", False),
+        hand_offset=ho,
+        hand_rotation=rpy_matrix(hand_rpy),
+    )
+
+
+def _read_supervisor(t: Table) -> SupervisorSpec:
+    """[supervisor]: the enable input, the stale gap [s], the hold after a jump [s]."""
+    return SupervisorSpec(
+        enable=t.string("enable", "button", ("always", "toggle", "button")),
+        stale_after=t.number("stale_after", 0.2, 0.01, 10.0, "s"),
+        jump_hold=t.number("jump_hold", 0.5, 0.0, 10.0, "s"),
+    )
+
+
+def _read_sim(t: Table, n: int) -> SimSpec:
+    """[sim]: MuJoCo's servo gains, armature, floor height [m]."""
+    return SimSpec(
+        kp=t.vector("kp", 2000.0, n, 1e-3, 1e6, "N m/rad"),
+        kv=t.vector("kv", 100.0, n, 0.0, 1e5, "N m s/rad"),
+        armature=t.vector("armature", 0.1, n, 0.0, 100.0, "kg m^2"),
+        floor_height=t.number("floor_height", 0.0, -10.0, 10.0, "m") if "floor_height" in t.data else None,
+    )
+
+
+def _read_hand_sim(hs: Table) -> dict:
+    return dict(kp=hs.number("kp", 3.0, 1e-4, 1e5, "N m/rad"), kv=hs.number("kv", 0.1, 0.0, 1e4, "N m s/rad"),
+                armature=hs.number("armature", 0.001, 0.0, 10.0, "kg m^2"))
+
+
+def _read_hand(t: Table) -> HandMountSpec:
+    """[hand]: a hand on the arm: its file, the parent link, the mount pose [m, rad], its MuJoCo gains."""
+    return HandMountSpec(
+        config=t.string("config", None),
+        parent=t.string("parent", None),
+        xyz=t.vector("xyz", [0.0, 0.0, 0.0], 3, -1.0, 1.0, "m"),
+        rpy=t.vector("rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad"),
+        **_section(t, "sim", _read_hand_sim),
+    )
+
+
+def _read_operator(t: Table, enable: str) -> OperatorSpec:
+    """[operator]: the app's inputs bound to modes, each input at most once and never the enable input."""
+    binds: dict[str, str] = {}
+    for key in ("slow", "lock_translation", "lock_rotation", "reanchor", "hand"):
+        v = t.string(key, "", ("", *OPERATOR_INPUTS))
+        if v and v == enable:
+            raise ConfigError(f"operator.{key}", v, f'an input other than "{v}" (it engages the robot: [supervisor] enable)')
+        if v and v in binds.values():
+            other = next(k for k, b in binds.items() if b == v)
+            raise ConfigError(f"operator.{key}", v, f"an input not already bound to operator.{other}")
+        binds[key] = v
+    return OperatorSpec(slow=binds["slow"], slow_scale=t.number("slow_scale", 0.3, 0.05, 1.0),
+                        lock_translation=binds["lock_translation"], lock_rotation=binds["lock_rotation"],
+                        reanchor=binds["reanchor"], hand=binds["hand"])
