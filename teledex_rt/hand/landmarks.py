@@ -17,7 +17,7 @@ hand reflected in the x-z plane, which is how left robot hands are built
 
 The construction (wrist, index MCP and middle MCP) is the one of dex-retargeting's
 ``SingleHandDetector``; on the shared real sequence it reproduces the published
-wrist-frame joints to 0.2 mm median.
+wrist-frame joints within 0.5 mm (``tests/test_hand_landmarks.py``).
 """
 
 from __future__ import annotations

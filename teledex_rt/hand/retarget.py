@@ -274,8 +274,8 @@ QP_SOLVERS = ("daqp", "proxsuite")
 class BoxQP:
     """min 1/2 x^T H x + g^T x  s.t.  lb <= x <= ub  (H positive definite, n small).
 
-    Backends: ``"daqp"`` (dual active-set, exact to round-off; the default: about
-    7 us for the Allegro's 16 joints) or ``"proxsuite"`` (proxsuite's dense solver,
+    Backends: ``"daqp"`` (dual active-set, exact to round-off; the default, the hand suite of
+    ``teledex-rt bench`` times it) or ``"proxsuite"`` (proxsuite's dense solver,
     warm-started from its previous result, eps 1e-10; tried only when the
     unconstrained minimiser leaves the box). Either way at most ``max_iter`` solver
     iterations, and a failed solve falls back to the clipped unconstrained step

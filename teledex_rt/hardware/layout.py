@@ -228,7 +228,7 @@ def check(p: MountParams) -> None:
     * the cameras lie on the phone and the aim point on the hand;
     * the whole hand region (``hand_length`` x ``hand_width`` from the wrist, at ``hand_height``)
       is inside the front camera's view: every corner is within ``camera_fov / 2`` of its axis.
-      With the defaults (150 mm, 30 deg, 65 deg) the farthest corner is ~29 deg off-axis;
+      (``fov_angles`` gives each corner's angle off the axis for a parameter set);
     * the phone (as a box) stays >= 5 mm from the forearm (a cylinder of the wrist radius).
 
     Raises:

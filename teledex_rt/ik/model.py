@@ -162,7 +162,7 @@ class KinematicModel:
         return k
 
     def _kinematics(self, q: np.ndarray) -> EEKinematics:
-        # q as it is where the model has just the controlled joints (0.3 us less), unless it is
+        # q as it is where the model has just the controlled joints (no copy), unless it is
         # not an array (Pinocchio refuses lists): else placed in the full configuration
         direct = self._direct and type(q) is np.ndarray
         qf = q if direct else self._full(q)

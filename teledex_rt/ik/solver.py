@@ -109,7 +109,7 @@ class DiffIK:
         self._pack_constants()  # the compiled kernels' constants (see kernel.assemble) ...
         # ... and their output, one buffer (proxsuite copies what it is given). One set of
         # inequality rows for proxsuite: the k workspace rows, then the joint box as identity
-        # rows (2.6 us a solve faster than proxsuite's own box argument here). H, g, C, lu and
+        # rows (faster than proxsuite's own box argument here). H, g, C, lu and
         # the row slices below are views of it.
         k = self.workspace.rows
         self._out, self._H, self._g, self._C, self._lu = ik_kernel.pack_outputs(n, k + n)
@@ -174,11 +174,11 @@ class DiffIK:
         s.eps_abs = 1e-9
         s.eps_rel = 1e-12
         # The primal proximal step rho (default 1e-6): a warm-started iteration leaves a dual
-        # residual of about rho * |change of dq|, so at 1e-6 most ticks need a second iteration
-        # (~5 us) to reach eps_abs; at 1e-9 one does it, nearer the exact solution (H >= damping
+        # residual of about rho * |change of dq|, so at 1e-6 a tick may need a second iteration
+        # to reach eps_abs; at 1e-9 one does it (the arm bench reports iterations per solve), nearer the exact solution (H >= damping
         # > 0 keeps the factorisation well posed). With so small a step the residuals alone can
-        # pass a wrong active set (every joint at its bound: 7e-3 rad/s off daqp on random
-        # states): the duality-gap test closes that, at no measurable cost.
+        # pass a wrong active set (every joint at its bound, seen against daqp on random states):
+        # the duality-gap test closes that (tests/test_ik.py compares with daqp).
         s.default_rho = self.PROX_RHO
         s.check_duality_gap = True
         s.eps_duality_gap_abs = 1e-8
@@ -411,11 +411,11 @@ class DiffIK:
         try:
             if not self._initialized:
                 qp.init(H, g, None, None, C, l, u)
-                # the results' info and x follow the solver's memory: fetched once (~0.3 us each)
+                # the results' info and x follow the solver's memory: fetched once
                 self._info, self._x = qp.results.info, qp.results.x
                 self._initialized = True
             else:
-                qp.update(H, g, None, None, C, l, u)  # the preconditioner kept (0.2 us less than by keyword)
+                qp.update(H, g, None, None, C, l, u)  # the preconditioner kept (positional: cheaper than by keyword)
             qp.solve()
         except Exception as exc:  # noqa: BLE001 - never raise in the control path
             log.warning("proxsuite failed: %s", exc)

@@ -73,7 +73,7 @@ def check_namespace(ns: str) -> str:
 
 @functools.lru_cache(maxsize=1)
 def _typestore():
-    """rosbags' ROS 2 Jazzy type store (built once: ~0.1 s)."""
+    """rosbags' ROS 2 Jazzy type store (built once, at the first call)."""
     try:
         from rosbags.typesys import Stores, get_typestore
     except ImportError as exc:

@@ -15,7 +15,7 @@ Key space, under a prefix per robot (``teledex/<robot>``, e.g. ``teledex/arm1``)
   where the robot has them) with ``"v": 1``.
 
 Encoding: UTF-8 JSON, one object per Zenoh sample. Not the most compact, but it is the phone's own
-format (a frame is passed on as the phone sent it, ~0.3 KB, ~2.5 KB with hand landmarks), every
+format (a frame is passed on as the phone sent it: the bench's link suite reports its size), every
 language decodes it without teledex-rt, and the consumer validates it again with the link's own
 parser (the network is as hostile as the Wi-Fi).
 

@@ -168,7 +168,7 @@ class Pipeline:
         mapping itself, the workspace projection to all three (a target pressed onto a wall does not
         move through it). ``moving=False``: the pose alone, at rest. The trajectory gets the target's
         velocity, not its acceleration: the filter's acceleration at 60 Hz is too noisy to chase at the
-        jerk limit (measured with the feel suite: more wobble, and a spurious lead)."""
+        jerk limit."""
         lead = self._t_tick - t if self._t_tick is not None else 0.0  # the state's time minus the pose's
 
         def mapped(d: float) -> tuple[np.ndarray, np.ndarray]:
@@ -348,7 +348,7 @@ class Pipeline:
         if self.hand is not None and self.modes["hand"]:
             self._hand_target = self.hand.home + 0.75 * (self.hand.upper - self.hand.home)  # closed
         if self.hand is not None and self.status == Status.TRACKING:
-            # the fingers follow only while tracking; the 20-30 Hz retargeter output is
+            # the fingers follow only while tracking; the retargeter output (at the landmarks' ~20 Hz) is
             # spread over the control ticks within the hand's velocity limits
             self.hand_q = self.hand_q + np.clip(self._hand_target - self.hand_q, -self._hand_step, self._hand_step)
         self._t_tick = t

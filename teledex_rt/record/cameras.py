@@ -84,11 +84,11 @@ class _View:
 
 class CameraWorker:
     """A :class:`CameraRig` on its own thread, for live recording: the control thread only snapshots the
-    state (:meth:`request`, ~2 us: qpos and the target marker copied); the worker renders it into its own
+    state (:meth:`request`: qpos and the target marker copied); the worker renders it into its own
     MjData (MuJoCo releases the GIL while it renders), the latest request winning when it is busy
     (:attr:`skipped` counts the ones that were replaced), and :meth:`collect` hands the finished images
-    back with the time of the state they show. Rendering at 5 Hz with software EGL takes ~140 ms a frame
-    here: on the control thread that was the control loop's 5 Hz.
+    back with the time of the state they show. Rendering with software EGL is slow (a frame takes longer
+    than many control periods): on the control thread it would set the control loop's rate.
 
     Raises:
         RobotError / ConfigError: as :class:`CameraRig` (raised here, from the worker's start).

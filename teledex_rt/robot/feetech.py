@@ -5,9 +5,8 @@ pyserial. Each command is one sync write of the goal positions; each reading one
 present block (position, speed, load, voltage, temperature, status: 11 bytes from address 56) of every
 servo. For six servos that exchange is 142 bytes (sync write 26, sync read request 14, six status
 packets of 17), 1.42 ms on the wire at 1 Mbit/s (10 bits a byte), plus each servo's return delay
-(LeRobot sets it to 0) and the USB adapter's turnaround (about 1 ms for the usual CH340/FTDI latency):
-about 2.5 ms a tick, so the practical rate is up to ~200 Hz; ``controllers/so101.toml`` runs the
-pipeline at 100 Hz. The driver's own cost per exchange is measured by ``benchmarks/bench_so101.py``
+(LeRobot sets it to 0) and the USB adapter's turnaround (not measured here: no real adapter on the
+test machines), which set the practical rate; ``controllers/so101.toml`` runs the pipeline at 100 Hz. The driver's own cost per exchange is measured by ``benchmarks/bench_so101.py``
 (over the emulated bus, which has no wire time).
 
 Calibration is LeRobot's (``Calibration``): per motor its id, drive mode, homing offset (written to
