@@ -22,9 +22,9 @@ library only: software reads a mount's T_PH without any CAD library.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
+from ..config import check_number
 from ..errors import ConfigError
 
 __all__ = ["MountParams", "Phone", "Screw", "PHONES", "WRISTS", "SCREWS", "FIELDS", "presets", "DEFAULT_PRESET"]
@@ -136,10 +136,7 @@ class MountParams:
                 if v not in meta["choices"]:
                     raise ConfigError(f.name, v, " | ".join(meta["choices"]))
                 continue
-            lo, hi = meta["range"]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-                raise ConfigError(f.name, v, f"a number in [{lo:g}, {hi:g}] {meta['unit']}")
-            object.__setattr__(self, f.name, float(v))
+            object.__setattr__(self, f.name, check_number(f.name, v, *meta["range"], meta["unit"]))
         from .layout import check  # the geometric checks (numpy only)
 
         check(self)

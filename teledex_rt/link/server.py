@@ -33,7 +33,8 @@ from ..errors import ConfigError, LinkError, PortInUseError
 from .net import port_holder
 from .trace import TraceWriter
 from ..types import Sample
-from .wire import DropCounter, DropReason, FrameParser, WireLimits, _check_range
+from ..config import check_number
+from .wire import DropCounter, DropReason, FrameParser, WireLimits
 
 log = logging.getLogger(__name__)
 
@@ -104,11 +105,11 @@ class LinkConfig:
             raise ConfigError("link.port", self.port, "an integer in [0, 65535]")
         if not isinstance(self.host, str):
             raise ConfigError("link.host", self.host, "an IP address or host name")
-        _check_range("link.stale_after", self.stale_after, 0.01, 10.0)
-        _check_range("link.max_frame_rate", self.max_frame_rate, 30.0, 2000.0)
-        _check_range("link.ping_interval", self.ping_interval, 0.5, 60.0)
-        _check_range("link.ping_timeout", self.ping_timeout, 0.5, 60.0)
-        _check_range("link.reconnect_grace", self.reconnect_grace, 0.0, 600.0)
+        check_number("link.stale_after", self.stale_after, 0.01, 10.0)
+        check_number("link.max_frame_rate", self.max_frame_rate, 30.0, 2000.0)
+        check_number("link.ping_interval", self.ping_interval, 0.5, 60.0)
+        check_number("link.ping_timeout", self.ping_timeout, 0.5, 60.0)
+        check_number("link.reconnect_grace", self.reconnect_grace, 0.0, 600.0)
         self._addresses("takeover", "192.168.1.23")
         if not isinstance(self.web_port, int) or isinstance(self.web_port, bool) or not 0 <= self.web_port <= 65535:
             raise ConfigError("link.web_port", self.web_port, "an integer in [0, 65535]")
@@ -472,9 +473,9 @@ class LinkServer:
         Raises:
             ConfigError: a value outside its range (or not finite).
         """
-        _check_range("vibrate.duration", duration, 0.0, 5.0)
-        _check_range("vibrate.intensity", intensity, 0.0, 1.0)
-        _check_range("vibrate.sharpness", sharpness, 0.0, 1.0)
+        check_number("vibrate.duration", duration, 0.0, 5.0)
+        check_number("vibrate.intensity", intensity, 0.0, 1.0)
+        check_number("vibrate.sharpness", sharpness, 0.0, 1.0)
         return self.send(
             {"vibrate": True, "duration": float(duration), "intensity": float(intensity), "sharpness": float(sharpness)}
         )

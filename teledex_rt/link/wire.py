@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..config import check_number
 from ..types import N_LANDMARKS, Sample, readonly as _readonly  # noqa: F401  (re-exported)
 
 log = logging.getLogger(__name__)
@@ -76,23 +76,11 @@ class WireLimits:
     max_image_landmark: float = 10.0
 
     def __post_init__(self) -> None:
-        _check_range("link.max_radius", self.max_radius, 0.0, 1000.0, lo_open=True)
-        _check_range("link.rotation_tolerance", self.rotation_tolerance, 0.0, 0.5)
-        _check_range("link.max_frame_bytes", self.max_frame_bytes, 4096, 16 * 1024 * 1024)
-        _check_range("link.max_world_landmark", self.max_world_landmark, 0.0, 10.0, lo_open=True)
-        _check_range("link.max_image_landmark", self.max_image_landmark, 0.0, 100.0, lo_open=True)
-
-
-def _check_range(name: str, value: object, lo: float, hi: float, lo_open: bool = False) -> None:
-    ok = (
-        isinstance(value, (int, float))
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-        and (value > lo if lo_open else value >= lo)
-        and value <= hi
-    )
-    if not ok:
-        raise ConfigError(name, value, f"a number in {'(' if lo_open else '['}{lo}, {hi}]")
+        check_number("link.max_radius", self.max_radius, 0.0, 1000.0, lo_open=True)
+        check_number("link.rotation_tolerance", self.rotation_tolerance, 0.0, 0.5)
+        check_number("link.max_frame_bytes", self.max_frame_bytes, 4096, 16 * 1024 * 1024)
+        check_number("link.max_world_landmark", self.max_world_landmark, 0.0, 10.0, lo_open=True)
+        check_number("link.max_image_landmark", self.max_image_landmark, 0.0, 100.0, lo_open=True)
 
 
 @dataclass(frozen=True)
