@@ -53,6 +53,13 @@ def link_args(p: argparse.ArgumentParser, host_flag: str = "--host", port_flag: 
                    help="the phone's frames taken per second; a flood beyond is dropped unread (default 240)")
 
 
+def live_args(p: argparse.ArgumentParser) -> None:
+    """What every live command takes beside the link: ``--capture``, ``--no-qr``, ``--duration``."""
+    p.add_argument("--capture", metavar="FILE.jsonl", help="also write the raw phone stream to a trace (a new file)")
+    p.add_argument("--no-qr", action="store_true", help="print the address only, no QR code")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
+
+
 def link_config(args: argparse.Namespace, host: str, stale_after: float, capture=None):
     """The LinkConfig of the link options of :func:`link_args` (one mapping for sim, run and record)."""
     from ..link.server import LinkConfig

@@ -8,7 +8,7 @@ import sys
 import threading
 import time
 
-from .common import link_args, link_config, web_text, zenoh_args, zenoh_session
+from .common import link_args, link_config, live_args, web_text, zenoh_args, zenoh_session
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -99,9 +99,7 @@ def cmd_trace(args: argparse.Namespace) -> int:
 def add_parsers(sub) -> None:
     s = sub.add_parser("serve", help="run the phone link alone: QR code, then a live status line")
     link_args(s)
-    s.add_argument("--capture", metavar="FILE.jsonl", help="write every frame and connection event to a trace")
-    s.add_argument("--no-qr", action="store_true", help="print the address only")
-    s.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
+    live_args(s)
     s.add_argument("--status-every", type=float, default=5.0, help="status period [s] when not on a terminal")
     s.add_argument("--zenoh", metavar="PREFIX", default="",
                    help="also publish the phone's stream on Zenoh under PREFIX (e.g. teledex/arm1)")

@@ -26,7 +26,8 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..paths import out_file
-from .common import PhoneSource, build_pipeline, headless_gl, link_args, link_config, source_prefix, zenoh_args, zenoh_session
+from .common import (PhoneSource, build_pipeline, headless_gl, link_args, link_config, live_args, source_prefix, zenoh_args,
+                     zenoh_session)
 
 log = logging.getLogger(__name__)
 
@@ -220,7 +221,6 @@ def add_parsers(sub) -> None:
     r.add_argument("--tail", type=float, default=1.0, help="--trace: seconds run after the trace ends")
     r.add_argument("--out", metavar="TICKS.jsonl", help="write one line per tick (a new file: never overwritten)")
     r.add_argument("--dry-run", action="store_true", help="connect, read and compute, never send a command")
-    r.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
     r.add_argument("--quiet", action="store_true", help="no status line")
     link_args(r, host_flag="--bind", port_flag="--link-port")
     zenoh_args(r)
@@ -231,8 +231,7 @@ def add_parsers(sub) -> None:
                    help="the ROS 2 topics' namespace (default: the --source zenoh: prefix, else teledex/<robot>)")
     r.add_argument("--ros2-domain", type=int, default=0, help="--ros2 rmw: the ROS 2 domain id (default 0)")
     r.add_argument("--ros2-rate", type=float, default=100.0, help="--ros2: messages per second per topic [Hz] (default 100)")
-    r.add_argument("--capture", metavar="FILE.jsonl", help="also record the raw phone stream")
-    r.add_argument("--no-qr", action="store_true")
+    live_args(r)
     r.set_defaults(func=cmd_run)
     _add_calibrate_parser(sub)
 

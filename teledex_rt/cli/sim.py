@@ -10,8 +10,8 @@ import sys
 
 from ..errors import ConfigError
 from ..paths import out_file, out_folder
-from .common import (PhoneSource, build_pipeline, headless_gl, link_args, link_config, pipeline_args, source_prefix,
-                     zenoh_args)
+from .common import (PhoneSource, build_pipeline, headless_gl, link_args, link_config, live_args, pipeline_args,
+                     source_prefix, zenoh_args)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -197,10 +197,8 @@ def add_parsers(sub) -> None:
     m = sub.add_parser("sim", help="live: phone -> pipeline -> MuJoCo (viewer with a display, else headless)")
     link_args(m)
     pipeline_args(m)
-    m.add_argument("--capture", metavar="FILE.jsonl", help="also record the raw stream")
+    live_args(m)
     m.add_argument("--headless", action="store_true")
-    m.add_argument("--no-qr", action="store_true")
-    m.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
     m.add_argument("--source", default="link", metavar="link|zenoh:PREFIX",
                    help="the phone's stream: this machine's link (default) or a `serve --zenoh PREFIX` elsewhere")
     zenoh_args(m)

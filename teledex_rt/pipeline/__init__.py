@@ -1,14 +1,5 @@
-"""The arm pipeline: samples -> filter -> mapping -> trajectory -> IK -> joint command.
-
-:class:`Pipeline` is clock-free: samples and link events are fed in order
-(:meth:`on_sample`, :meth:`on_event`) and :meth:`tick` is called at control
-rate with the tick's time. Live, the loop passes the wall clock; in replay it
-passes trace time, so a replayed trace gives bit-identical output.
-
-The supervisor is part of it: states ``idle`` (not engaged, at rest),
-``tracking`` and ``hold`` (braking to rest within the limits, then holding).
-Stale stream, disconnect, deadman release and gated tracking jumps lead to
-``hold``; recovery re-anchors the mapping, so resuming never jumps.
+"""The arm pipeline: samples -> filter -> mapping -> trajectory -> IK -> joint command, clock-free, with
+its supervisor (how it runs, live and in replay: :mod:`.core`'s docstring).
 
 The package: :mod:`.core` (:class:`Pipeline`), :mod:`.supervisor` (states, reasons, the transition
 table), :mod:`.operator` (operator modes), :mod:`.tick` (a tick's output, the counters).

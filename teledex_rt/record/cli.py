@@ -358,7 +358,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def add_record_parsers(sub) -> None:
     """Add ``record``, ``replay-episode`` and ``export`` to the ``teledex-rt`` subparsers."""
-    from ..cli.common import link_args, zenoh_args
+    from ..cli.common import link_args, live_args, zenoh_args
 
     r = sub.add_parser("record", help="record demonstration episodes (phone buttons / keyboard) into HDF5")
     link_args(r)
@@ -376,9 +376,7 @@ def add_record_parsers(sub) -> None:
                    help='scheduled episode actions "T:ACTION,...", T [s] from the start of the trace or the recording '
                         '(e.g. "1:start,9:stop")')
     r.add_argument("--tail", type=float, default=1.0, help="--from-trace: seconds ticked after the trace ends")
-    r.add_argument("--capture", metavar="FILE.jsonl", help="live: also write the raw stream to a trace")
-    r.add_argument("--no-qr", action="store_true")
-    r.add_argument("--duration", type=float, default=0.0, help="live: stop after this many seconds (0: Ctrl-C)")
+    live_args(r)  # live only: --capture, --no-qr, --duration
     r.add_argument("--source", action="append", default=None, metavar="link|zenoh:PREFIX",
                    help="live: the phone's stream from this machine's link (default) or a `serve --zenoh PREFIX`; "
                         "repeat (zenoh: only) to record several robots into one file")
