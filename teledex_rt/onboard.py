@@ -225,8 +225,37 @@ def inspect_model(source: str, ee: str = "", base: str = "") -> ModelReport:
 
     path = find_model(source)
     model = load_pinocchio(path)
-    findings: list[Finding] = []
     names = [model.names[i] for i in range(1, model.njoints)]
+    findings = _joint_kind_problems(model, names)
+    bodies = [i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY]
+    base_id = find_frame(model, base, "--base") if base else bodies[0]
+    ee_id = find_frame(model, ee, "--ee") if ee else _default_ee(model)
+    if not ee:
+        findings.append(Finding("note", f"EE frame: {model.frames[ee_id].name} (the deepest link; --ee FRAME "
+                                        "to choose another)"))
+    chain = _chain_joints(model, base_id, ee_id)
+    jnames = [model.names[j] for j in chain]
+    kinds = [model.joints[j].shortname().replace("JointModel", "") for j in chain]
+    lo, hi, vel = _chain_limits(model, chain, jnames, findings)
+    findings += _urdf_problems(path, jnames)
+    q_full, locked = _held_joints(model, names, chain)
+    ch = _Chain(model, base_id, ee_id, chain, q_full)
+    home, reach = _choose_home(ch, lo, hi, findings)
+    ch.set(home)
+    ee_home = ch.pose().translation.copy()
+    speed, accel, ang = _deliverable_at_home(ch, vel, findings)
+    neg, pos = _workspace_box(ch, home, ee_home, reach, lo, hi, findings)
+    gravity, inertia = _gravity_and_inertia(ch, chain)
+    return ModelReport(
+        source=source, path=path, base_frame=model.frames[base_id].name, ee_frame=model.frames[ee_id].name,
+        joints=jnames, kinds=kinds, lower=lo, upper=hi, velocity=vel, locked=locked, home=np.asarray(home, float),
+        ee_home=ee_home, reach=reach, workspace_min=np.round(ee_home - neg, 3), workspace_max=np.round(ee_home + pos, 3),
+        speed=speed, acceleration=accel, angular_speed=ang, gravity=gravity, inertia=inertia, findings=findings)
+
+
+def _joint_kind_problems(model, names: list[str]) -> list[Finding]:
+    """A floating root (an error) and multi-DoF joints (held, a warning) among the joints ``names``."""
+    findings: list[Finding] = []
     for jn in names:
         jm = model.joints[model.getJointId(jn)]
         kind = jm.shortname()
@@ -235,13 +264,15 @@ def inspect_model(source: str, ee: str = "", base: str = "") -> ModelReport:
                                              "fixed-base arms; remove the free joint or weld the root to the world"))
         elif jm.nq > 2:  # a ball joint: not controllable here
             findings.append(Finding("warning", f"joint {jn} is a {kind} (several DoF): held, never controlled"))
-    bodies = [i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY]
-    base_id = find_frame(model, base, "--base") if base else bodies[0]
-    ee_id = find_frame(model, ee, "--ee") if ee else _default_ee(model)
-    if not ee:
-        findings.append(Finding("note", f"EE frame: {model.frames[ee_id].name} (the deepest link; --ee FRAME "
-                                        "to choose another)"))
-    # the chain: the 1-DoF joints between base and EE
+    return findings
+
+
+def _chain_joints(model, base_id: int, ee_id: int) -> list[int]:
+    """The controlled chain: the ids of the 1-DoF joints between frames ``base_id`` and ``ee_id``, base first.
+
+    Raises:
+        ConfigError: no such joint (the EE does not move relative to the base).
+    """
     path_ee, j = [], model.frames[ee_id].parentJoint
     while j > 0:
         path_ee.append(j)
@@ -254,8 +285,12 @@ def inspect_model(source: str, ee: str = "", base: str = "") -> ModelReport:
     if not chain:
         raise ConfigError("--ee", model.frames[ee_id].name, f"a frame that moves relative to "
                                                            f"{model.frames[base_id].name} (no joint between them)")
-    jnames = [model.names[j] for j in chain]
-    kinds = [model.joints[j].shortname().replace("JointModel", "") for j in chain]
+    return chain
+
+
+def _chain_limits(model, chain: list[int], jnames: list[str], findings: list[Finding]):
+    """``(lower, upper, velocity)`` of the chain's joints from the model [rad or m, rad/s or m/s]: +-pi where
+    it states no position limits and :data:`DEFAULT_VELOCITY` where no velocity limit, each with a warning."""
     iq = np.array([model.joints[j].idx_q for j in chain])
     lo, hi = model.lowerPositionLimit[iq].copy(), model.upperPositionLimit[iq].copy()
     unbounded = ~np.isfinite(lo) | ~np.isfinite(hi) | (hi - lo > 1e3) | (hi <= lo)
@@ -268,8 +303,14 @@ def inspect_model(source: str, ee: str = "", base: str = "") -> ModelReport:
         findings.append(Finding("warning", f"joint {jnames[k]} has no velocity limit in the model: "
                                            f"{DEFAULT_VELOCITY:g} written ([limits] velocity: set the real one)"))
         vel[k] = DEFAULT_VELOCITY
-    findings += _urdf_problems(path, jnames)
-    # every other joint held, at 0 or mid-range
+    return lo, hi, vel
+
+
+def _held_joints(model, names: list[str], chain: list[int]) -> tuple[np.ndarray, dict[str, float]]:
+    """``(q_full, locked)``: every 1-DoF joint off the chain held at 0, or mid-range where 0 is outside its
+    limits [rad or m]; the full configuration with them, and ``{joint: value}`` rounded for the file."""
+    import pinocchio as pin
+
     q_full = pin.neutral(model)
     locked: dict[str, float] = {}
     for jn in names:
@@ -281,28 +322,38 @@ def inspect_model(source: str, ee: str = "", base: str = "") -> ModelReport:
         v = 0.0 if not (np.isfinite(a) and np.isfinite(b)) or a <= 0.0 <= b else float(0.5 * (a + b))
         q_full[jm.idx_q] = v
         locked[jn] = round(v, 6)
-    ch = _Chain(model, base_id, ee_id, chain, q_full)
+    return q_full, locked
+
+
+def _manipulability(Jv: np.ndarray) -> float:
+    """Yoshikawa's manipulability sqrt(det(J J^T)) of a position Jacobian (3, n) [m/rad]."""
+    return math.sqrt(max(0.0, float(np.linalg.det(Jv @ Jv.T))))
+
+
+def _choose_home(ch: _Chain, lo: np.ndarray, hi: np.ndarray, findings: list[Finding]) -> tuple[np.ndarray, float]:
+    """``(home, reach)``: the zero configuration where it is inside the limits, well-conditioned and above the
+    base, else (noted) the most manipulable of :data:`SAMPLES` seeded samples that hold the EE in front of and
+    above the base, away from the limits [rad or m]; and the farthest EE of the samples from the base [m]."""
+    n = len(lo)
     span = hi - lo
     sample_lo = np.maximum(lo, -math.pi)
     sample_hi = np.minimum(hi, math.pi)
     rng = np.random.default_rng(SEED)
-    Q = rng.uniform(sample_lo, sample_hi, size=(SAMPLES, len(chain)))
+    Q = rng.uniform(sample_lo, sample_hi, size=(SAMPLES, n))
     P = np.empty((SAMPLES, 3))
     W = np.empty(SAMPLES)
     for k, q in enumerate(Q):
         ch.set(q)
         P[k] = ch.pose().translation
-        Jv = ch.jacobian()[:3]
-        W[k] = math.sqrt(max(0.0, float(np.linalg.det(Jv @ Jv.T))))
+        W[k] = _manipulability(ch.jacobian()[:3])
     reach = float(np.max(np.linalg.norm(P, axis=1)))
     radial = np.hypot(P[:, 0], P[:, 1])
     inner = ((Q - lo) > 0.1 * span) & ((hi - Q) > 0.1 * span)
     good = (P[:, 2] > 0.15 * reach) & (radial > 0.3 * reach) & (radial < 0.75 * reach) & inner.all(axis=1)
-    zero = np.zeros(len(chain))
+    zero = np.zeros(n)
     ch.set(zero)
     p0 = ch.pose().translation
-    Jv0 = ch.jacobian()[:3]
-    w0 = math.sqrt(max(0.0, float(np.linalg.det(Jv0 @ Jv0.T))))
+    w0 = _manipulability(ch.jacobian()[:3])
     best = int(np.argmax(np.where(good, W, -1.0))) if good.any() else int(np.argmax(W))
     zero_ok = (np.all(zero > lo + 0.05 * span) and np.all(zero < hi - 0.05 * span) and w0 >= 0.5 * W[best]
                and p0[2] > 0.1 * reach)
@@ -311,20 +362,34 @@ def inspect_model(source: str, ee: str = "", base: str = "") -> ModelReport:
         findings.append(Finding("note", "home: the zero configuration is outside the limits or near a singularity; "
                                         "the most manipulable sampled pose is written (edit [model] home to your "
                                         "robot's ready pose)"))
-    ch.set(home)
-    ee_home = ch.pose().translation.copy()
+    return home, reach
+
+
+def _deliverable_at_home(ch: _Chain, vel: np.ndarray, findings: list[Finding]) -> tuple[float, float, float]:
+    """``(speed [m/s], acceleration [m/s^2], angular speed [rad/s])`` the EE gets in every direction at the
+    chain's current pose (home) with the joints at :data:`VELOCITY_SCALE` of ``vel`` [rad/s] and
+    :data:`ACCELERATION`; an error where it cannot move in every direction."""
+    n = len(vel)
     J = ch.jacobian()
     speed = _deliverable(J[:3], VELOCITY_SCALE * vel)
-    accel = _deliverable(J[:3], np.full(len(chain), ACCELERATION))
-    ang = _deliverable(J[3:], VELOCITY_SCALE * vel) if len(chain) >= 6 else \
+    accel = _deliverable(J[:3], np.full(n, ACCELERATION))
+    ang = _deliverable(J[3:], VELOCITY_SCALE * vel) if n >= 6 else \
         float(np.min(VELOCITY_SCALE * vel))  # fewer than 6 joints: not every rotation exists; a plain bound
     if speed <= 0.0:
         findings.append(Finding("error", "at home the EE cannot move in every direction (a singular pose, or fewer "
                                          "than 3 joints): choose another home or EE frame"))
-    # the workspace box: around home, above the floor, reached at its corners and face centres
+    return speed, accel, ang
+
+
+def _workspace_box(ch: _Chain, home: np.ndarray, ee_home: np.ndarray, reach: float, lo: np.ndarray,
+                   hi: np.ndarray, findings: list[Finding]) -> tuple[np.ndarray, np.ndarray]:
+    """``(neg, pos)``: the half-sizes [m] of the workspace box below and above ``ee_home`` [m] along each axis:
+    around home, above the floor, shrunk until its corners and face centres are reached within the limits
+    ``lo``, ``hi`` [rad or m] (a warning if 6 rounds do not do it)."""
     h = np.full(3, float(np.clip(0.3 * reach, 0.05, 0.3)))
     neg, pos = h.copy(), h.copy()
     neg[2] = min(neg[2], max(0.0, ee_home[2] - 0.05))  # at least 5 cm above the base's floor
+    span = hi - lo
     margin = np.minimum(0.02, 0.05 * span)
     qlo, qhi = lo + margin, hi - margin
     for _ in range(6):
@@ -344,6 +409,14 @@ def inspect_model(source: str, ee: str = "", base: str = "") -> ModelReport:
     else:
         findings.append(Finding("warning", "the workspace box could not be made fully reachable in 6 rounds: "
                                            "check [workspace] min/max"))
+    return neg, pos
+
+
+def _gravity_and_inertia(ch: _Chain, chain: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """``(gravity, inertia)`` per chain joint at the chain's configuration ``ch.q``: what a position servo holds
+    still, gravity plus the joint's dry friction [N m or N], and the joint-space inertia's diagonal
+    [kg m^2 or kg]; zeros for a model without inertias."""
+    pin, model = ch.pin, ch.model
     gravity, inertia = np.zeros(len(chain)), np.zeros(len(chain))
     iv = [model.joints[j].idx_v for j in chain]
     try:
@@ -352,11 +425,7 @@ def inspect_model(source: str, ee: str = "", base: str = "") -> ModelReport:
         inertia = np.diag(pin.crba(model, ch.data, ch.q))[iv].copy()
     except Exception as exc:  # noqa: BLE001 - a model without inertias: the default gains stay
         log.debug("gravity: %s", exc)
-    return ModelReport(
-        source=source, path=path, base_frame=model.frames[base_id].name, ee_frame=model.frames[ee_id].name,
-        joints=jnames, kinds=kinds, lower=lo, upper=hi, velocity=vel, locked=locked, home=np.asarray(home, float),
-        ee_home=ee_home, reach=reach, workspace_min=np.round(ee_home - neg, 3), workspace_max=np.round(ee_home + pos, 3),
-        speed=speed, acceleration=accel, angular_speed=ang, gravity=gravity, inertia=inertia, findings=findings)
+    return gravity, inertia
 
 
 # ------------------------------------------------------------------------------------------ the file

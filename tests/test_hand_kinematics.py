@@ -235,5 +235,5 @@ def test_config_errors_name_the_field_value_and_allowed(tmp_path, old, new, fiel
 
 
 def test_unknown_hand_lists_the_presets():
-    with pytest.raises(ConfigError, match="allegro_left, allegro_right"):
+    with pytest.raises(ConfigError, match="'allegro_left', 'allegro_right'"):
         HandConfig.load("shadow_hand")

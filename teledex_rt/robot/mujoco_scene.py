@@ -43,6 +43,7 @@ import logging
 import math
 import os
 import xml.etree.ElementTree as ET
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -326,6 +327,28 @@ def _chain_tip(m, body: int) -> int:
 # ---- the scene --------------------------------------------------------------------------------
 
 
+@dataclass
+class _RobotAtHome:
+    """The robot as first compiled (``m0``) and posed at home (``d0``): what the additions are sized from.
+
+    ``jids``: the ids in ``m0`` of the commanded joints ``names`` (command order), at ``home`` [rad or m];
+    ``held``: the ids of the robot's other hinge/slide joints that no actuator of the model drives;
+    ``roots``: the root bodies of the commanded trees; ``qpos_home``: the home configuration (nq,)
+    [rad or m]; ``inertia``: the diagonal (nv,) of the joint-space inertia at home, armature included
+    [kg m^2 or kg].
+    """
+
+    m0: object
+    d0: object
+    names: tuple[str, ...]
+    home: np.ndarray
+    jids: list[int]
+    held: list[int]
+    roots: set[int]
+    qpos_home: np.ndarray
+    inertia: np.ndarray
+
+
 def build_scene(
     urdf_path: str,
     joint_names: Sequence[str],
@@ -369,8 +392,56 @@ def build_scene(
         ConfigError: an unknown or multi-DoF joint (the valid names are listed), ``home_q``
             outside the joint range, non-positive gains, name clashes with the additions.
     """
-    import mujoco
+    import mujoco  # noqa: F401 - without MuJoCo, fail here, before the argument checks
 
+    names, home, kp_a, kv_a, arm_a = _check_arguments(urdf_path, joint_names, home_q, kp, kv, armature, timestep)
+    path = find_model(urdf_path)
+    spec, kind, efforts = load_spec(path)
+    r = _robot_at_home(_compile(spec, path), names, home, path)
+    dt = float(timestep) if timestep is not None else float(r.m0.opt.timestep)
+
+    _set_physics_options(spec, timestep)
+    if kind == "urdf":
+        _set_urdf_collisions(spec, self_collision)
+        _set_effort_limits(spec, efforts)
+    _set_armature_and_check_gains(spec, r, kp_a, arm_a, dt)
+    _add_servos(spec, r, kp_a, kv_a)
+    _add_hold_servos(spec, r, kp_a, dt)
+
+    points = _robot_points(r.m0, r.d0, r.roots)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    center = (lo + hi) / 2
+    radius = max(float(np.linalg.norm(hi - lo)) / 2, 0.05)
+    _set_visual(spec)
+    _add_lights(spec, center)
+    if floor:
+        _add_floor(spec, r, radius, floor_height)
+    tip = _chain_tip(r.m0, int(r.m0.jnt_bodyid[r.jids[-1]]))
+    tip_pos = r.d0.xpos[tip].copy()
+    if marker:
+        _add_target(spec, tip_pos, radius)
+    if cameras:
+        _add_scene_camera(spec, points, center)
+
+    _reset_keyframes(spec)
+    m = _compile(spec, path)
+    _fill_home_keyframe(m, r, tip_pos if marker else None)
+    log.info("scene for %s: %d commanded joints, %d held, timestep %g s, %d actuators",
+             os.path.basename(path), len(names), len(r.held), m.opt.timestep, m.nu)
+    return m
+
+
+# ---- the scene: the robot at home -------------------------------------------------------------
+
+
+def _check_arguments(urdf_path, joint_names, home_q, kp, kv, armature, timestep):
+    """:func:`build_scene`'s arguments checked: ``(names, home, kp, kv, armature)``, the last four arrays of
+    one value per joint (home [rad or m], kp [N m/rad or N/m], kv [N m s/rad or N s/m], armature
+    [kg m^2 or kg] or None).
+
+    Raises:
+        ConfigError: the first argument that is not valid (names, home_q, gains, armature, timestep [s], path).
+    """
     names = _check_names(joint_names)
     n = len(names)
     try:
@@ -386,18 +457,48 @@ def build_scene(
         raise ConfigError("timestep", timestep, "a positive number of seconds (e.g. 0.001 or 0.002)")
     if not isinstance(urdf_path, str) or not urdf_path:
         raise ConfigError("urdf_path", urdf_path, "a URDF or MJCF path")
-    path = find_model(urdf_path)
+    return names, home, kp_a, kv_a, arm_a
 
-    spec, kind, efforts = load_spec(path)
-    m0 = _compile(spec, path)
 
-    # --- the commanded joints, as compiled
-    one_dof = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
-    valid = [m0.joint(j).name for j in range(m0.njnt) if int(m0.jnt_type[j]) in one_dof]
+def _is_one_dof(m, jid: int) -> bool:
+    """Whether joint ``jid`` of ``m`` is a hinge [rad] or a slide [m]."""
+    import mujoco
+
+    return int(m.jnt_type[jid]) in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+
+
+def _robot_at_home(m0, names: tuple[str, ...], home: np.ndarray, path: str) -> _RobotAtHome:
+    """The commanded joints ``names`` found in the compiled robot ``m0`` and checked, the joints to hold,
+    and ``m0`` posed at ``home`` [rad or m].
+
+    Raises:
+        ConfigError: see :func:`_commanded_joints`.
+    """
+    jids = _commanded_joints(m0, names, home, path)
+    roots = {int(m0.body_rootid[m0.jnt_bodyid[j]]) for j in jids}
+    driven = _driven_joints(m0)
+    held = [j for j in range(m0.njnt)
+            if _is_one_dof(m0, j) and j not in jids and j not in driven
+            and int(m0.body_rootid[m0.jnt_bodyid[j]]) in roots]
+    d0, qpos_home, inertia = _pose_at_home(m0, jids, home, held)
+    return _RobotAtHome(m0=m0, d0=d0, names=names, home=home, jids=jids, held=held, roots=roots,
+                        qpos_home=qpos_home, inertia=inertia)
+
+
+def _commanded_joints(m0, names: tuple[str, ...], home: np.ndarray, path: str) -> list[int]:
+    """The ids in ``m0`` of the commanded joints ``names``, in that order.
+
+    Raises:
+        ConfigError: a name that is not a hinge or slide joint of the model (the valid ones are listed), or
+            a ``home`` value [rad or m] outside its joint's range.
+    """
+    import mujoco
+
+    valid = [m0.joint(j).name for j in range(m0.njnt) if _is_one_dof(m0, j)]
     jids = []
     for name in names:
         jid = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_JOINT, name)
-        if jid < 0 or int(m0.jnt_type[jid]) not in one_dof:
+        if jid < 0 or not _is_one_dof(m0, jid):
             raise ConfigError("joint_names", name, f"a hinge or slide joint of {os.path.basename(path)}: "
                               f"{', '.join(valid) or '(none)'}")
         jids.append(jid)
@@ -405,9 +506,13 @@ def build_scene(
         lo, hi = m0.jnt_range[jid]
         if m0.jnt_limited[jid] and not (lo - 1e-9 <= home[i] <= hi + 1e-9):
             raise ConfigError(f"home_q[{i}]", float(home[i]), f"inside the range of {names[i]}: [{lo:.6g}, {hi:.6g}]")
-    roots = {int(m0.body_rootid[m0.jnt_bodyid[j]]) for j in jids}
+    return jids
 
-    # joints some actuator of the model already drives (directly or through a tendon)
+
+def _driven_joints(m0) -> set[int]:
+    """Ids of the joints some actuator of the model already drives (directly or through a tendon)."""
+    import mujoco
+
     driven: set[int] = set()
     for a in range(m0.nu):
         trn, tid = int(m0.actuator_trntype[a]), m0.actuator_trnid[a, 0]
@@ -417,11 +522,15 @@ def build_scene(
             for w in range(m0.tendon_adr[tid], m0.tendon_adr[tid] + m0.tendon_num[tid]):
                 if int(m0.wrap_type[w]) == mujoco.mjtWrap.mjWRAP_JOINT:
                     driven.add(int(m0.wrap_objid[w]))
-    held = [j for j in range(m0.njnt)
-            if int(m0.jnt_type[j]) in one_dof and j not in jids and j not in driven
-            and int(m0.body_rootid[m0.jnt_bodyid[j]]) in roots]
+    return driven
 
-    # --- the home pose in m0, for inertias, framing and the target's start
+
+def _pose_at_home(m0, jids: list[int], home: np.ndarray, held: list[int]):
+    """``(d0, qpos_home, inertia)``: ``m0``'s data at home, for inertias, framing and the target's start;
+    the home configuration (nq,) [rad or m] (``home`` on ``jids``, ``qpos0`` clipped to the range on the
+    held joints); and the diagonal (nv,) of the joint-space inertia there, armature included [kg m^2 or kg]."""
+    import mujoco
+
     d0 = mujoco.MjData(m0)
     qpos_home = m0.qpos0.copy()
     for i, jid in enumerate(jids):
@@ -437,37 +546,57 @@ def build_scene(
         mujoco.mj_fullM(m0, d0, full)  # mujoco >= 4: (m, d, dst)
     except TypeError:
         mujoco.mj_fullM(m0, full, d0.qM)  # mujoco 3: (m, dst, M)
-    inertia = np.diag(full).copy()  # joint-space inertia at home, armature included [kg m^2 or kg]
-    dt = float(timestep) if timestep is not None else float(m0.opt.timestep)
+    inertia = np.diag(full).copy()
+    return d0, qpos_home, inertia
 
-    # --- physics options
+
+# ---- the scene: physics and actuators ---------------------------------------------------------
+
+
+def _set_physics_options(spec, timestep: float | None) -> None:
+    """The physics ``timestep`` [s] where given, and the ``implicitfast`` integrator in place of Euler."""
+    import mujoco
+
     if timestep is not None:
-        spec.option.timestep = dt
+        spec.option.timestep = float(timestep)
     if spec.option.integrator == mujoco.mjtIntegrator.mjINT_EULER:
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
 
-    # --- URDF collision setup and effort limits
-    if kind == "urdf":
-        for body in spec.bodies:
-            geoms = list(body.geoms)
-            has_visual = any(g.contype == 0 and g.conaffinity == 0 for g in geoms)
-            for g in geoms:
-                if g.contype == 0 and g.conaffinity == 0:
-                    continue
-                if has_visual:
-                    g.group = 3
-                if not self_collision:  # robot-robot: (2 & 1) | (2 & 1) = 0; robot-anything else (1/1): 1
-                    g.contype, g.conaffinity = 2, 1
-        for jname, effort in efforts.items():
-            js = spec.joint(jname)
-            if js is not None:
-                js.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
-                js.actfrcrange = [-effort, effort]
 
-    # --- armature and a stability check of the position gains
-    for i, name in enumerate(names):
-        dof = m0.jnt_dofadr[jids[i]]
-        inert = inertia[dof]
+def _set_urdf_collisions(spec, self_collision: bool) -> None:
+    """A URDF's collision geoms: in group 3 where their body has visual geoms, and not colliding with the
+    robot's other links unless ``self_collision``."""
+    for body in spec.bodies:
+        geoms = list(body.geoms)
+        has_visual = any(g.contype == 0 and g.conaffinity == 0 for g in geoms)
+        for g in geoms:
+            if g.contype == 0 and g.conaffinity == 0:
+                continue
+            if has_visual:
+                g.group = 3
+            if not self_collision:  # robot-robot: (2 & 1) | (2 & 1) = 0; robot-anything else (1/1): 1
+                g.contype, g.conaffinity = 2, 1
+
+
+def _set_effort_limits(spec, efforts: dict[str, float]) -> None:
+    """The URDF ``effort`` limits [N m or N] as the joints' actuator-force limits."""
+    import mujoco
+
+    for jname, effort in efforts.items():
+        js = spec.joint(jname)
+        if js is not None:
+            js.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
+            js.actfrcrange = [-effort, effort]
+
+
+def _set_armature_and_check_gains(spec, r: _RobotAtHome, kp_a: np.ndarray, arm_a: np.ndarray | None,
+                                  dt: float) -> None:
+    """The commanded joints' armature ``arm_a`` [kg m^2 or kg] where given; a warning for each position
+    gain ``kp_a`` [N m/rad or N/m] that may be unstable with the inertia at home at timestep ``dt`` [s]."""
+    m0 = r.m0
+    for i, name in enumerate(r.names):
+        dof = m0.jnt_dofadr[r.jids[i]]
+        inert = r.inertia[dof]
         if arm_a is not None:
             inert += arm_a[i] - m0.dof_armature[dof]
             spec.joint(name).armature = float(arm_a[i])
@@ -476,22 +605,35 @@ def build_scene(
                         "(sqrt(kp/I)*dt = %.2f > %.1f): add armature=, lower kp or the timestep",
                         name, kp_a[i], inert, dt, math.sqrt(kp_a[i] / inert) * dt, _STABLE_OMEGA_DT)
 
-    # --- actuators: replace the model's on commanded joints, add ours
+
+def _add_servos(spec, r: _RobotAtHome, kp_a: np.ndarray, kv_a: np.ndarray) -> None:
+    """The model's actuators on the commanded joints replaced by ours: ``pos_j`` (gain ``kp_a`` [N m/rad or
+    N/m], the joint range as ctrlrange) and ``vel_j`` (gain ``kv_a`` [N m s/rad or N s/m])."""
+    import mujoco
+
     for act in list(spec.actuators):
-        if act.trntype == mujoco.mjtTrn.mjTRN_JOINT and act.target in names:
+        if act.trntype == mujoco.mjtTrn.mjTRN_JOINT and act.target in r.names:
             log.info("replacing the model's actuator %r on joint %s", act.name, act.target)
             spec.delete(act)
-    for i, name in enumerate(names):
-        jid = jids[i]
-        limited = bool(m0.jnt_limited[jid])
+    for i, name in enumerate(r.names):
+        jid = r.jids[i]
+        limited = bool(r.m0.jnt_limited[jid])
         a = spec.add_actuator(name=position_actuator_name(name), target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         a.set_to_position(kp=float(kp_a[i]))
-        _set_ctrlrange(a, m0, jid, limited)
+        _set_ctrlrange(a, r.m0, jid, limited)
         v = spec.add_actuator(name=velocity_actuator_name(name), target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         v.set_to_velocity(kv=float(kv_a[i]))
-    for jid in held:
+
+
+def _add_hold_servos(spec, r: _RobotAtHome, kp_a: np.ndarray, dt: float) -> None:
+    """A critically damped ``hold_j`` position actuator per held joint, gain ``min(kp_a)`` [N m/rad or N/m]
+    capped at ``0.25 * inertia / dt**2`` (inertia at home, timestep ``dt`` [s]) for stability."""
+    import mujoco
+
+    m0 = r.m0
+    for jid in r.held:
         jname = m0.joint(jid).name
-        inert = inertia[m0.jnt_dofadr[jid]]
+        inert = r.inertia[m0.jnt_dofadr[jid]]
         k = float(min(kp_a.min(), 0.25 * inert / dt**2)) if inert > 0 else float(kp_a.min())
         a = spec.add_actuator(name=hold_actuator_name(jname), target=jname, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         a.set_to_position(kp=k, dampratio=1.0)
@@ -499,11 +641,26 @@ def build_scene(
         log.info("joint %s is not commanded: held at its home value by %s (kp=%.3g)", jname,
                  hold_actuator_name(jname), k)
 
-    # --- looks
-    points = _robot_points(m0, d0, roots)
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    center = (lo + hi) / 2
-    radius = max(float(np.linalg.norm(hi - lo)) / 2, 0.05)
+
+def _set_ctrlrange(act, m0, jid: int, limited: bool) -> None:
+    """The actuator's ctrlrange: joint ``jid``'s range [rad or m] where ``limited``, else unlimited."""
+    import mujoco
+
+    if limited:
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.ctrlrange = [float(x) for x in m0.jnt_range[jid]]
+    else:
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+
+
+# ---- the scene: looks -------------------------------------------------------------------------
+
+
+def _set_visual(spec) -> None:
+    """Offscreen size (1920 x 1080 at least), headlight, shadow quality and a gradient skybox (unless the
+    model has one)."""
+    import mujoco
+
     vis = spec.visual
     vis.global_.offwidth = max(vis.global_.offwidth, 1920)
     vis.global_.offheight = max(vis.global_.offheight, 1080)
@@ -516,6 +673,12 @@ def build_scene(
         spec.add_texture(name="teledex_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
                          builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.45, 0.6, 0.75],
                          rgb2=[0.05, 0.07, 0.1], width=512, height=3072)
+
+
+def _add_lights(spec, center: np.ndarray) -> None:
+    """A key light (casting shadows) and a fill light, directional, placed around ``center`` [m]."""
+    import mujoco
+
     wb = spec.worldbody
     wb.add_light(name="teledex_key_light", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
                  pos=list(center + [1.0, -1.0, 3.0]), dir=[-0.3, 0.3, -1.0],
@@ -523,50 +686,78 @@ def build_scene(
     wb.add_light(name="teledex_fill_light", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
                  pos=list(center + [-1.0, 1.0, 2.0]), dir=[0.5, -0.5, -0.6],
                  diffuse=[0.3, 0.3, 0.3], specular=[0.0, 0.0, 0.0], castshadow=False)
-    if floor:
-        spec.add_texture(name="teledex_checker", type=mujoco.mjtTexture.mjTEXTURE_2D,
-                         builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, mark=mujoco.mjtMark.mjMARK_EDGE,
-                         rgb1=[0.32, 0.36, 0.42], rgb2=[0.22, 0.25, 0.3], markrgb=[0.6, 0.6, 0.6],
-                         width=512, height=512)
-        mat = spec.add_material(name="teledex_floor", texrepeat=[1.0, 1.0], texuniform=True, reflectance=0.15)
-        mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "teledex_checker"
-        size = max(2.0, 6 * radius)
-        # texuniform: one checker tile per metre / texrepeat; scale the tiles with the robot
-        tile = max(0.1, round(radius, 1))
-        mat.texrepeat = [1.0 / tile, 1.0 / tile]
-        z = floor_height
-        if z is None:  # the root's own geoms do not count: welded to the world, MuJoCo never collides them with it
-            low = float(_robot_points(m0, d0, roots, moving_only=True)[:, 2].min())
-            z = 0.0 if low > -0.02 else low - 0.01
-            if z < 0.0:
-                log.info("the robot reaches %.3f m below its root at home: the floor is put under it, at z = %.3f m "
-                         "([sim] floor_height sets it)", -low, z)
-        wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[size, size, 0.05], material="teledex_floor",
-                    pos=[0.0, 0.0, z])
-    tip = _chain_tip(m0, int(m0.jnt_bodyid[jids[-1]]))
-    tip_pos = d0.xpos[tip].copy()
-    if marker:
-        if spec.body(TARGET_BODY) is not None:
-            raise ConfigError("marker", True, f"a model without a body named {TARGET_BODY!r} (or marker=False)")
-        r = float(np.clip(0.05 * radius, 0.008, 0.03))
-        tb = wb.add_body(name=TARGET_BODY, mocap=True, pos=list(tip_pos))
-        nocoll = dict(contype=0, conaffinity=0, group=2, density=0.0)
-        tb.add_geom(name="target_sphere", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[r, 0, 0],
-                    rgba=[1.0, 0.55, 0.1, 0.35], **nocoll)
-        for axis, rgba in zip(np.eye(3), ([0.9, 0.1, 0.1, 1], [0.1, 0.8, 0.1, 1], [0.1, 0.3, 0.95, 1])):
-            tb.add_geom(name=f"target_{'xyz'[int(np.argmax(axis))]}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                        fromto=[0, 0, 0, *(2.5 * r * axis)], size=[0.12 * r, 0, 0], rgba=rgba, **nocoll)
-    if cameras:
-        if spec.camera(SCENE_CAMERA) is not None:
-            raise ConfigError("cameras", True, f"a model without a camera named {SCENE_CAMERA!r} (or cameras=False)")
-        fovy = 45.0
-        az, el = math.radians(35.0), math.radians(22.0)
-        look = center.copy()
-        pos = look + _framing_distance(points, look, az, el, fovy, aspect=4 / 3) * np.array(
-            [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
-        wb.add_camera(name=SCENE_CAMERA, pos=list(pos), quat=list(look_at_quat(pos, look)), fovy=fovy)
 
-    # --- the home keyframe (values filled in on the compiled model)
+
+def _add_floor(spec, r: _RobotAtHome, radius: float, floor_height: float | None) -> None:
+    """The checkered floor plane, its size and tiles scaled with the robot's ``radius`` [m], at
+    ``floor_height`` [m], or (None) at z = 0 unless a moving part of the robot is lower at home."""
+    import mujoco
+
+    spec.add_texture(name="teledex_checker", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                     builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, mark=mujoco.mjtMark.mjMARK_EDGE,
+                     rgb1=[0.32, 0.36, 0.42], rgb2=[0.22, 0.25, 0.3], markrgb=[0.6, 0.6, 0.6],
+                     width=512, height=512)
+    mat = spec.add_material(name="teledex_floor", texrepeat=[1.0, 1.0], texuniform=True, reflectance=0.15)
+    mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "teledex_checker"
+    size = max(2.0, 6 * radius)
+    # texuniform: one checker tile per metre / texrepeat; scale the tiles with the robot
+    tile = max(0.1, round(radius, 1))
+    mat.texrepeat = [1.0 / tile, 1.0 / tile]
+    z = floor_height
+    if z is None:  # the root's own geoms do not count: welded to the world, MuJoCo never collides them with it
+        low = float(_robot_points(r.m0, r.d0, r.roots, moving_only=True)[:, 2].min())
+        z = 0.0 if low > -0.02 else low - 0.01
+        if z < 0.0:
+            log.info("the robot reaches %.3f m below its root at home: the floor is put under it, at z = %.3f m "
+                     "([sim] floor_height sets it)", -low, z)
+    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[size, size, 0.05],
+                            material="teledex_floor", pos=[0.0, 0.0, z])
+
+
+def _add_target(spec, tip_pos: np.ndarray, radius: float) -> None:
+    """The ``target`` mocap body at ``tip_pos`` [m]: a translucent sphere and three RGB axes, sized with the
+    robot's ``radius`` [m], no collision.
+
+    Raises:
+        ConfigError: the model has a body of that name.
+    """
+    import mujoco
+
+    if spec.body(TARGET_BODY) is not None:
+        raise ConfigError("marker", True, f"a model without a body named {TARGET_BODY!r} (or marker=False)")
+    r = float(np.clip(0.05 * radius, 0.008, 0.03))
+    tb = spec.worldbody.add_body(name=TARGET_BODY, mocap=True, pos=list(tip_pos))
+    nocoll = dict(contype=0, conaffinity=0, group=2, density=0.0)
+    tb.add_geom(name="target_sphere", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[r, 0, 0],
+                rgba=[1.0, 0.55, 0.1, 0.35], **nocoll)
+    for axis, rgba in zip(np.eye(3), ([0.9, 0.1, 0.1, 1], [0.1, 0.8, 0.1, 1], [0.1, 0.3, 0.95, 1])):
+        tb.add_geom(name=f"target_{'xyz'[int(np.argmax(axis))]}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                    fromto=[0, 0, 0, *(2.5 * r * axis)], size=[0.12 * r, 0, 0], rgba=rgba, **nocoll)
+
+
+def _add_scene_camera(spec, points: np.ndarray, center: np.ndarray) -> None:
+    """The fixed ``scene`` camera (45 deg field of view, azimuth 35 deg, elevation 22 deg) looking at
+    ``center`` [m] from where it sees all of the robot's ``points`` [m] at home.
+
+    Raises:
+        ConfigError: the model has a camera of that name.
+    """
+    if spec.camera(SCENE_CAMERA) is not None:
+        raise ConfigError("cameras", True, f"a model without a camera named {SCENE_CAMERA!r} (or cameras=False)")
+    fovy = 45.0
+    az, el = math.radians(35.0), math.radians(22.0)
+    look = center.copy()
+    pos = look + _framing_distance(points, look, az, el, fovy, aspect=4 / 3) * np.array(
+        [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    spec.worldbody.add_camera(name=SCENE_CAMERA, pos=list(pos), quat=list(look_at_quat(pos, look)), fovy=fovy)
+
+
+# ---- the scene: the home keyframe -------------------------------------------------------------
+
+
+def _reset_keyframes(spec) -> None:
+    """An empty ``home`` keyframe in place of the model's; the ctrl of its other keyframes dropped (the
+    actuators changed). Its values are filled in on the compiled model (:func:`_fill_home_keyframe`)."""
     old = spec.key(HOME_KEY)
     if old is not None:
         spec.delete(old)
@@ -576,35 +767,28 @@ def build_scene(
             k.ctrl = []
     spec.add_key(name=HOME_KEY)
 
-    m = _compile(spec, path)
+
+def _fill_home_keyframe(m, r: _RobotAtHome, tip_pos: np.ndarray | None) -> None:
+    """The compiled scene's ``home`` keyframe: the home qpos [rad or m] on the commanded and held joints,
+    zero qvel, ctrl holding that pose, and the target (where there is one) at ``tip_pos`` [m]."""
+    import mujoco
+
+    m0 = r.m0
     k = m.key(HOME_KEY).id
     qpos = m.qpos0.copy()
-    for jid0 in list(jids) + held:
+    for jid0 in list(r.jids) + r.held:
         jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, m0.joint(jid0).name)
-        qpos[m.jnt_qposadr[jid]] = qpos_home[m0.jnt_qposadr[jid0]]
+        qpos[m.jnt_qposadr[jid]] = r.qpos_home[m0.jnt_qposadr[jid0]]
     m.key_qpos[k] = qpos
     m.key_qvel[k] = 0.0
     ctrl = m.key_ctrl[k]
-    for i, name in enumerate(names):
-        ctrl[m.actuator(position_actuator_name(name)).id] = home[i]
+    for i, name in enumerate(r.names):
+        ctrl[m.actuator(position_actuator_name(name)).id] = r.home[i]
         ctrl[m.actuator(velocity_actuator_name(name)).id] = 0.0
-    for jid0 in held:
+    for jid0 in r.held:
         jname = m0.joint(jid0).name
-        ctrl[m.actuator(hold_actuator_name(jname)).id] = qpos_home[m0.jnt_qposadr[jid0]]
-    if marker:
+        ctrl[m.actuator(hold_actuator_name(jname)).id] = r.qpos_home[m0.jnt_qposadr[jid0]]
+    if tip_pos is not None:
         mid = m.body(TARGET_BODY).mocapid[0]
         m.key_mpos[k, 3 * mid:3 * mid + 3] = tip_pos
         m.key_mquat[k, 4 * mid:4 * mid + 4] = [1.0, 0.0, 0.0, 0.0]
-    log.info("scene for %s: %d commanded joints, %d held, timestep %g s, %d actuators",
-             os.path.basename(path), n, len(held), m.opt.timestep, m.nu)
-    return m
-
-
-def _set_ctrlrange(act, m0, jid: int, limited: bool) -> None:
-    import mujoco
-
-    if limited:
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.ctrlrange = [float(x) for x in m0.jnt_range[jid]]
-    else:
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
