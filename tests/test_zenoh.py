@@ -102,9 +102,9 @@ class _Link:
         return time.monotonic() + self.skew
 
     def vibrate(self, duration, intensity, sharpness):
-        from teledex_rt.link.server import _check_range
+        from teledex_rt.config import check_number
 
-        _check_range("vibrate.duration", duration, 0.0, 5.0)
+        check_number("vibrate.duration", duration, 0.0, 5.0)
         self.vibrations.append((duration, intensity, sharpness))
 
 
