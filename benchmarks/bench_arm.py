@@ -167,8 +167,11 @@ class Segment:
 def replay_pipeline(cfg: ControllerConfig, items: list, record: bool = False) -> dict:
     """One replay; the stage times of the tracking ticks, and (record) the EE reference by segment."""
     p = Pipeline(cfg)
-    times = {"filter": [], "mapping": [], "plan": [], "trajectory": [], "ik": [], "qp": [], "total": []}
+    times = {"filter": [], "mapping": [], "plan": [], "trajectory": [], "ik": [], "qp": [], "total": [],
+             "total_plan_in_tick": [], "total_after_samples": [], "total_other": []}
     filt_update, map_target, plan = p.filter.update, p.mapping.target, p.trajectory.set_target
+    feed_many, tick_fn = p.feed_many, p.tick
+    where = {"fed": False, "in_tick": False, "plan_in_tick": False}  # what came before / inside each tick
 
     def timed_filter(*a, **k):
         tracking = p.status == Status.TRACKING
@@ -188,11 +191,24 @@ def replay_pipeline(cfg: ControllerConfig, items: list, record: bool = False) ->
         t0 = time.perf_counter()
         out = plan(*a, **k)
         times["plan"].append(time.perf_counter() - t0)  # a new target: its ruckig plan
+        where["plan_in_tick"] |= where["in_tick"]  # a missed frame's prediction, planned inside the tick
         return out
+
+    def noted_feed(items, *a, **k):
+        where["fed"] = True
+        return feed_many(items, *a, **k)
+
+    def noted_tick(t):
+        where["in_tick"] = True
+        try:
+            return tick_fn(t)
+        finally:
+            where["in_tick"] = False
 
     p.filter.update = timed_filter  # instance attributes: this pipeline only
     p.mapping.target = timed_mapping
     p.trajectory.set_target = timed_plan
+    p.feed_many, p.tick = noted_feed, noted_tick
     segments: list[Segment] = []
     q_prev, dq_prev = p.q.copy(), p.dq.copy()
     was_tracking = False
@@ -204,6 +220,9 @@ def replay_pipeline(cfg: ControllerConfig, items: list, record: bool = False) ->
             tm = tick.timings
             for k in ("trajectory", "ik", "qp", "total"):
                 times[k].append(getattr(tm, k))
+            kind = ("total_plan_in_tick" if where["plan_in_tick"] else
+                    "total_after_samples" if where["fed"] else "total_other")
+            times[kind].append(tm.total)
             if record:
                 if not was_tracking:
                     segments.append(Segment(q_prev, dq_prev))
@@ -212,6 +231,7 @@ def replay_pipeline(cfg: ControllerConfig, items: list, record: bool = False) ->
                                           np.array(ft.feedforward, float)))
                 segments[-1].q.append(tick.q.copy())
         was_tracking = tracking
+        where["fed"] = where["plan_in_tick"] = False
         q_prev, dq_prev = tick.q.copy(), tick.dq.copy()
         finals.append(tick.q)
     return {"times": times, "segments": segments, "final_q": np.array(finals), "counters": p.counters}
@@ -603,7 +623,10 @@ def markdown(results: list[dict], machine: dict, args) -> str:
     labels = {"filter": "filter update (per phone sample)", "mapping": "mapping target (per sample / predicted missed frame)",
               "plan": "new target: ruckig plan (per sample, in the live loop's slack)",
               "trajectory": "trajectory (sampling the plan, per tick)", "ik": "ik (QP build + solve + FK, per tick)",
-              "qp": "qp (IKResult.solve_time: proxsuite update + solve + checks)", "total": "total tick"}
+              "qp": "qp (IKResult.solve_time: proxsuite update + solve + checks)", "total": "total tick",
+              "total_plan_in_tick": "  of which: ticks that planned a missed frame's prediction themselves",
+              "total_after_samples": "  of which: ticks right after new samples (filter and plan just ran, in the slack)",
+              "total_other": "  of which: the other ticks (sampling the plan only)"}
     for r in results:
         for k, lab in labels.items():
             s = r["stages"][k]
