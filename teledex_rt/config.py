@@ -27,7 +27,7 @@ def _presets(folder: Path) -> list[str]:
     return sorted(p.stem for p in folder.glob("*.toml")) if folder.is_dir() else []
 
 
-def _num(x: float) -> str:
+def number_text(x: float) -> str:
     """A number as a short text: 1e-06 -> "1e-6", 1000.0 -> "1000", math.pi -> "pi"."""
     if x == math.pi:
         return "pi"
@@ -41,7 +41,7 @@ def check_number(name: str, value: object, lo: float, hi: float, unit: str = "",
     ok = (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
           and (value > lo if lo_open else value >= lo) and value <= hi)
     if not ok:
-        raise ConfigError(name, value, f"a number in {'(' if lo_open else '['}{_num(lo)}, {_num(hi)}]"
+        raise ConfigError(name, value, f"a number in {'(' if lo_open else '['}{number_text(lo)}, {number_text(hi)}]"
                                        f"{' ' + unit if unit else ''}")
     return float(value)
 

@@ -62,8 +62,10 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
         time.sleep(1.0)
         server = serve(prefix, port, zport)  # it comes back
         phone = connect_phone(port)
-        time.sleep(1.5)  # the controller dates the new server's clock before it follows it
-        phone.play([app_frame(R, [0, 0, 0])] * 30)  # released: re-engaging needs a press
+        # the controller dates the new server's clock, and follows it only once the first server has been
+        # silent for the feed's 3 s grace: the released frames must come after both
+        time.sleep(max(1.5, t_kill + 3.5 - time.monotonic()))
+        phone.play([app_frame(R, [0, 0, 0])] * 60)  # released: re-engaging needs a press (a second of them)
         phone.play([app_frame(R, [0, 0.03 * min(1.0, i / 60), 0], button=True) for i in range(150)])
         phone.close()
         time.sleep(0.5)

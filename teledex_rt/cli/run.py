@@ -88,12 +88,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.trace and prefix:
         raise ConfigError("--trace", args.trace, "without --source (a trace is the stream; so is the Zenoh source)")
     if args.ros2:
-        from ..link.ros2 import _typestore, check_namespace
+        from ..link.ros2 import type_store, check_namespace
 
         ros_ns = check_namespace(args.ros2_namespace or prefix or f"teledex/{pipe.config.name}")
         if not 0 <= args.ros2_domain <= 232:
             raise ConfigError("--ros2-domain", args.ros2_domain, "a ROS 2 domain id, an integer in [0, 232]")
-        _typestore()  # the ros2 extra is there, before any robot is connected
+        type_store()  # the ros2 extra is there, before any robot is connected
         if not (0 < args.ros2_rate <= pipe.rate):
             raise ConfigError("--ros2-rate", args.ros2_rate, f"a rate in (0, {pipe.rate:g}] Hz (the control rate)")
     out = None

@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from ..config import _num, check_integer, check_number, load_toml
+from ..config import check_integer, check_number, load_toml, number_text
 from ..errors import ConfigError
 from ..paths import resource_dir
 
@@ -115,7 +115,7 @@ class FilterConfig:
                 check_number(md["toml"], value, *md["range"], md["unit"], md["lo_open"])
         if self.tremor_high <= self.tremor_low:
             raise ConfigError("tremor.high", self.tremor_high,
-                              f"a number in (tremor.low = {_num(self.tremor_low)}, 25] Hz")
+                              f"a number in (tremor.low = {number_text(self.tremor_low)}, 25] Hz")
         if self.prediction_restart_after < self.prediction_max_gap:
             raise ConfigError(
                 "prediction.restart_after",

@@ -72,7 +72,7 @@ def check_namespace(ns: str) -> str:
 
 
 @functools.lru_cache(maxsize=1)
-def _typestore():
+def type_store():
     """rosbags' ROS 2 Jazzy type store (built once, at the first call)."""
     try:
         from rosbags.typesys import Stores, get_typestore
@@ -115,7 +115,7 @@ class Ros2Publisher:
             raise ConfigError("--ros2-rate", rate, "a publishing rate in (0, 1000] Hz")
         self.ns, self.mode, self.domain, self.rate = check_namespace(namespace), mode, domain, float(rate)
         self.joints, self.base_frame = [str(j) for j in joints], base_frame
-        ts = self.ts = _typestore()
+        ts = self.ts = type_store()
         T = ts.types
         self._JS, self._PS, self._S = T["sensor_msgs/msg/JointState"], T["geometry_msgs/msg/PoseStamped"], \
             T["std_msgs/msg/String"]
