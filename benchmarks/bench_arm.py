@@ -614,6 +614,8 @@ def bench_robot(name: str, items: list, repeats: int, solvers: tuple[str, ...], 
 
 # ----------------------------------------------------------------------------- report
 def fmt(s: dict) -> str:
+    if not s["n"]:
+        return "- (none)"
     return f"{s['median']:.1f} / {s['p99']:.1f} / {s['max']:.0f}"
 
 

@@ -12,10 +12,13 @@ sample-rate work (the filter update, the mapping, the new trajectory target) is
 done in the period's slack, as samples arrive, never between a deadline and
 the command it owes: a tick computes and sends its command, then the loop waits
 for the next deadline, filtering each sample the moment it arrives, until
-``guard`` before that deadline, and gives the trajectory the latest target then
-(a sample arriving later is applied right after the next command). Replay
+``guard`` before that deadline, and gives the trajectory the latest target then, or, when the
+phone's frame is late, the filter's prediction to the deadline (a sample arriving later is applied
+right after the next command). A tick's time is its deadline (what the slack prepared for; a late
+tick is at most ten periods behind, then the missed deadlines are skipped). Replay
 applies every sample before the first tick at or after its arrival, the same
-way (filtered one by one, the latest target given once per tick).
+way (filtered one by one, the latest target, or a late frame's prediction, given once before each
+tick).
 
 A robot that sets the clock (``robot.clocked``: a Franka's 1 kHz) replaces the
 sleep: each period ends in ``robot.wait_cycle()``, which returns at the robot's
@@ -77,6 +80,7 @@ def replay(items: Iterable[Sample | LinkEvent], pipeline: Pipeline, robot=None, 
         if j > i:
             pipeline.feed_many(items[i:j])
             i = j
+        pipeline.flush_target(t)  # the tick's missed-frame rule before it, as the live loop does in its slack
         tick = pipeline.tick(t)
         if robot is not None:
             robot.send_command(*tick.robot_command())
@@ -245,7 +249,8 @@ class ControlLoop:
                 if left <= 0.0 or not self.feed.wait(left):
                     break
                 self.pipeline.feed_many(self.feed.drain(), flush=False)
-            self.pipeline.flush_target()  # one plan per period, for the latest sample, still in the slack
+            # one plan per period, for the latest sample or a missed frame's prediction, still in the slack
+            self.pipeline.flush_target(deadline)
             now = self.clock()
             if deadline - now > self.spin:
                 time.sleep(deadline - now - self.spin)
@@ -257,7 +262,7 @@ class ControlLoop:
                 if now - last > 1.5 * dt:
                     self.stats.misses += 1
             last = now
-            tick = self.pipeline.tick(now)
+            tick = self.pipeline.tick(deadline)  # the tick's time is its deadline: what the slack prepared
             self.command = self.robot.send_command(*tick.robot_command())
             if self.measure or real:
                 self.state = self.robot.read_state()

@@ -2,8 +2,9 @@
 
 :class:`Pipeline` is clock-free: samples and link events are fed in order
 (:meth:`on_sample`, :meth:`on_event`) and :meth:`tick` is called at control
-rate with the tick's time. Live, the loop passes the wall clock; in replay it
-passes trace time, so a replayed trace gives bit-identical output.
+rate with the tick's time. Live, the loop passes each tick's deadline on the wall clock; in replay
+it passes trace time, so a replayed trace gives bit-identical output. :meth:`flush_target` with the
+coming tick's time, in the period's slack, leaves the tick nothing to plan.
 
 The supervisor is part of it: states ``idle`` (not engaged, at rest),
 ``tracking`` and ``hold`` (braking to rest within the limits, then holding).
@@ -88,6 +89,7 @@ class Pipeline:
         self._last_accept_t: float | None = None
         self._last_sample_t: float | None = None
         self._last_predict_t = -math.inf
+        self._prepared = False  #: flush_target(t) applied the coming tick's missed-frame rule
         self._t_tick: float | None = None  #: time of the last tick [s]: the trajectory's state is at it
         self._pending = None  #: (t, estimate, moving) of the latest sample's target, not yet given
         self._jump_until: float | None = None
@@ -225,11 +227,34 @@ class Pipeline:
         """One accepted phone sample, in arrival order."""
         self.feed_many((s,))
 
-    def flush_target(self) -> None:
-        """Give the trajectory the latest sample's target, if one is waiting (see :meth:`feed_many`)."""
+    def flush_target(self, t: float | None = None) -> None:
+        """Give the trajectory the latest sample's target, if one is waiting (see :meth:`feed_many`).
+
+        With ``t``, the time [s] of the coming tick: also apply the missed-frame rule for that tick now
+        (no frame for 1.5 of the app's frame periods: the filter's prediction to ``t`` becomes the
+        target), so the tick itself plans nothing. The loops call this in the period's slack; a tick
+        not prepared so applies the rule itself, with the same result.
+        """
         pending, self._pending = self._pending, None
         if pending is not None and self.status == Status.TRACKING:
             self._set_target(*pending)
+        if t is not None:
+            self._predict_missed(t)
+            self._prepared = True
+
+    def _predict_missed(self, t: float) -> None:
+        """The missed-frame rule at t [s]: while tracking and not yet stale, a frame later than 1.5 of the
+        app's frame periods is followed by the prediction, at the phone's frame rate (ruckig
+        interpolates between targets; re-planning every tick would only cost time)."""
+        if self.status != Status.TRACKING:
+            return
+        last = self._last_accept_t
+        if (last is not None and t - last <= self.sup.stale_after and self._last_sample_t is not None
+                and t - self._last_sample_t > 1.5 * FRAME_PERIOD and t - self._last_predict_t >= FRAME_PERIOD):
+            self._last_predict_t = t
+            est = self.filter.predict(t)
+            if est is not None and est.predicted:
+                self._set_target(t, est)
 
     @property
     def modes(self) -> dict[str, bool]:
@@ -312,18 +337,13 @@ class Pipeline:
     def tick(self, t: float) -> Tick:
         """One control period at time t [s]. Never raises, never returns NaN."""
         t0 = time.perf_counter()
+        prepared, self._prepared = self._prepared, False
         if self.status == Status.TRACKING:
             last = self._last_accept_t
             if last is None or t - last > self.sup.stale_after:
                 self._hold(Reason.STALE)
-            elif (self._last_sample_t is not None and t - self._last_sample_t > 1.5 * FRAME_PERIOD
-                  and t - self._last_predict_t >= FRAME_PERIOD):
-                # a missed frame: follow the prediction, at the phone's frame rate (ruckig
-                # interpolates between targets; re-planning every tick would only cost time)
-                self._last_predict_t = t
-                est = self.filter.predict(t)
-                if est is not None and est.predicted:
-                    self._set_target(t, est)
+            elif not prepared:  # no flush_target(t) in the slack: the missed-frame rule here
+                self._predict_missed(t)
         else:
             self._maybe_engage(t)
         t1 = time.perf_counter()
