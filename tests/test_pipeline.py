@@ -384,3 +384,50 @@ def test_the_supervisor_makes_only_the_transitions_of_its_table():
     pipe.reset()
     with pytest.raises(AssertionError):
         pipe._go(Status.IDLE, Reason.TRACKING_JUMP)  # IDLE -> IDLE for a jump: not a transition
+
+
+def test_a_late_frame_is_planned_in_the_slack_and_the_tick_plans_nothing():
+    """The live loop prepares each tick in the period's slack (flush_target(deadline)): a late phone frame's
+    prediction is planned there, never inside the tick, and the commands are the same as a tick that
+    applies the rule itself (what a recording replays)."""
+    from teledex_rt.link.synth import bundled_trace
+    from teledex_rt.link.trace import read_trace
+
+    items = list(read_trace(bundled_trace(), events=True))
+    cfg = ControllerConfig.load("xarm7")
+
+    def run(prepare: bool):
+        p = Pipeline(cfg)
+        plans_in_tick, inside = [0], [False]
+        plan, tick = p.trajectory.set_target, p.tick
+
+        def counted(*a, **k):
+            plans_in_tick[0] += inside[0]
+            return plan(*a, **k)
+
+        def ticking(t):
+            inside[0] = True
+            try:
+                return tick(t)
+            finally:
+                inside[0] = False
+
+        p.trajectory.set_target = counted
+        out, i, k = [], 0, 0
+        while (t := items[0].t + k * p.dt) <= items[-1].t + 0.5:
+            j = i
+            while j < len(items) and items[j].t <= t:
+                j += 1
+            p.feed_many(items[i:j])
+            i = j
+            if prepare:
+                p.flush_target(t)
+            out.append(ticking(t).q.copy())
+            k += 1
+        return np.array(out), plans_in_tick[0]
+
+    q_prepared, in_tick_prepared = run(True)
+    q_plain, in_tick_plain = run(False)
+    assert in_tick_plain > 0  # the bundled stream has late frames: without the slack, the tick plans them
+    assert in_tick_prepared == 0
+    assert np.array_equal(q_prepared, q_plain)
