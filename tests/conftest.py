@@ -19,10 +19,19 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 DATA = str(data_file(""))
 
 
+_GIVEN: set[int] = set()  #: ports handed out in this test process: never handed out twice
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A loopback TCP port nothing listens on now, and not one this process was given before (two
+    servers of one test, started one after the other, never get the same port)."""
+    while True:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        if port not in _GIVEN:
+            _GIVEN.add(port)
+            return port
 
 
 def connect_phone(port: int, proc=None, timeout: float = 30.0) -> ScriptedPhone:
@@ -31,7 +40,8 @@ def connect_phone(port: int, proc=None, timeout: float = 30.0) -> ScriptedPhone:
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
         if proc is not None and proc.poll() is not None:
-            raise AssertionError(proc.communicate()[1])
+            out, err = proc.communicate()
+            raise AssertionError(err or out)
         try:
             return ScriptedPhone(f"ws://127.0.0.1:{port}").connect()
         except OSError:

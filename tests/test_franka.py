@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -21,7 +20,7 @@ pytest.importorskip("franky_sim")
 
 from teledex_rt.config import ControllerConfig  # noqa: E402
 from teledex_rt.ik import KinematicModel  # noqa: E402
-from conftest import connect_phone  # noqa: E402
+from conftest import connect_phone, free_port  # noqa: E402
 from teledex_rt.link.phone import app_frame  # noqa: E402
 from teledex_rt.robot import franka_sim  # noqa: E402
 
@@ -30,12 +29,6 @@ CLI = [sys.executable, "-m", "teledex_rt.cli"]
 FR3_LOWER = np.array([-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159])
 FR3_UPPER = np.array([2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159])
 _hosts = iter(f"127.0.{x}.{y}" for x in range(30, 60) for y in range(2, 250))
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _start(q=franka_sim.READY, **kw):

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import struct
 import subprocess
 import sys
@@ -23,6 +22,7 @@ from teledex_rt.link.phone import app_frame  # noqa: E402
 from teledex_rt.link.ros2 import Ros2Publisher, check_namespace  # noqa: E402
 from teledex_rt.link.synth import write_trace  # noqa: E402
 from teledex_rt.link.zbus import open_session  # noqa: E402
+from conftest import free_port  # noqa: E402
 
 CLI = [sys.executable, "-m", "teledex_rt.cli"]
 # the hashes ROS 2 Jazzy itself gives these types (`ros2 topic info -v`; rmw_zenoh's design document for String)
@@ -76,12 +76,6 @@ class Cdr:
     def pose_stamped(self):
         stamp, frame = self.header()
         return stamp, frame, [self.f64() for _ in range(7)]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_run_publishes_its_commands_as_rmw_zenoh_topics(tmp_path):

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -19,7 +18,7 @@ pytest.importorskip("serial")
 from teledex_rt import ConfigError  # noqa: E402
 from teledex_rt.config import ControllerConfig  # noqa: E402
 from teledex_rt.ik import KinematicModel  # noqa: E402
-from conftest import connect_phone  # noqa: E402
+from conftest import connect_phone, free_port  # noqa: E402
 from teledex_rt.link.phone import app_frame  # noqa: E402
 from teledex_rt.robot.feetech import SO101_MOTORS, Calibration, SO101Robot  # noqa: E402
 from teledex_rt.robot.feetech_sim import EmulatedBus  # noqa: E402
@@ -35,12 +34,6 @@ LEROBOT = {
     "gripper": {"id": 6, "drive_mode": 0, "homing_offset": 1383, "range_min": 2031, "range_max": 3503},
 }
 START = [0.0, -1.0, 1.0, 0.5, 0.0]  # [rad], inside so101.toml's limits and workspace
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

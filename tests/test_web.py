@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import ssl
 import time
 
@@ -21,16 +20,11 @@ if not os.path.exists(CHROMIUM):
 from playwright.sync_api import sync_playwright  # noqa: E402
 
 from teledex_rt.link.server import LinkConfig, LinkListener, LinkServer  # noqa: E402
+from conftest import free_port  # noqa: E402
 
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
         "--disable-component-update", "--disable-sync", "--ignore-certificate-errors"]
 APP_M = np.array([[0, 0, -1], [-1, 0, 0], [0, 1, 0]], float)  # the app's re-axing (ARKitManager.swift)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Samples(LinkListener):

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -16,18 +15,12 @@ import pytest
 
 pytest.importorskip("zenoh")
 
-from conftest import connect_phone  # noqa: E402
+from conftest import connect_phone, free_port  # noqa: E402
 from teledex_rt.link.phone import app_frame  # noqa: E402
 from teledex_rt.link.zbus import ZenohFeed, ZenohPublisher, open_session  # noqa: E402
 from teledex_rt.link.wire import Sample  # noqa: E402
 
 CLI = [sys.executable, "-m", "teledex_rt.cli"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def serve(prefix: str, port: int, zport: int) -> subprocess.Popen:
@@ -51,7 +44,7 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
                             env=dict(os.environ, MUJOCO_GL="egl"))
     R = np.eye(3)
     try:
-        phone = connect_phone(port)
+        phone = connect_phone(port, server)
         time.sleep(1.5)  # the controller's clock estimate
         phone.play([app_frame(R, [0, 0, 0])] * 20)
         phone.play([app_frame(R, [0, 0.05 * min(1.0, i / 60), 0], button=True) for i in range(150)])
@@ -61,7 +54,7 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
         phone.close()
         time.sleep(1.0)
         server = serve(prefix, port, zport)  # it comes back
-        phone = connect_phone(port)
+        phone = connect_phone(port, server)
         # the controller dates the new server's clock, and follows it only once the first server has been
         # silent for the feed's 3 s grace: the released frames must come after both
         time.sleep(max(1.5, t_kill + 3.5 - time.monotonic()))
@@ -202,7 +195,7 @@ def test_the_recorder_on_its_own_process_records_what_a_local_recording_would(tm
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, MUJOCO_GL="egl"))
     R = np.eye(3)
     try:
-        phone = connect_phone(port)
+        phone = connect_phone(port, server)
         time.sleep(1.5)
         phone.play([app_frame(R, [0, 0, 0])] * 20)
         phone.play([app_frame(R, [0, 0.04 * min(1.0, i / 60), 0], button=True, button_secondary=(i < 10))
@@ -233,7 +226,7 @@ def test_sim_follows_a_phone_served_on_another_process():
                                   "--port", str(free_port())],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
-        phone = connect_phone(port)
+        phone = connect_phone(port, server)
         time.sleep(1.5)
         R = np.eye(3)
         phone.play([app_frame(R, [0, 0, 0])] * 20)
@@ -273,7 +266,7 @@ def test_one_recorder_records_two_robots_into_one_dataset(tmp_path):
         phone.close()
 
     try:
-        a, b = connect_phone(p1), connect_phone(p2)
+        a, b = connect_phone(p1, s1), connect_phone(p2, s2)
         time.sleep(1.5)  # the recorder's clock estimates
         demo(a, 0.04)  # arm1's operator moves up 4 cm ...
         time.sleep(0.3)
