@@ -71,3 +71,20 @@ def test_only_the_robot_and_the_handlers_import_mujoco():
             if any(n == "mujoco" or n.startswith("mujoco.") for n in names):
                 offenders.append(f"{path.relative_to(root.parent)}:{node.lineno}")
     assert offenders == [], "import mujoco outside teledex_rt/robot/ and teledex_rt/handlers/: " + ", ".join(offenders)
+
+
+def test_the_recorder_reads_a_robot_only_through_its_interface():
+    """record/ never touches a robot's MuJoCo model or data (``robot.model``, ``robot.data``): its states come
+    from ``Robot.sim_state`` and its cameras from the robot room (``robot/cameras.py``)."""
+    import ast
+    import pathlib
+
+    import teledex_rt
+
+    found = []
+    for f in sorted((pathlib.Path(teledex_rt.__file__).parent / "record").glob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+            if (isinstance(node, ast.Attribute) and node.attr in ("model", "data")
+                    and isinstance(node.value, ast.Name) and node.value.id == "robot"):
+                found.append(f"{f.name}:{node.lineno} robot.{node.attr}")
+    assert found == []

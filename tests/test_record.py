@@ -75,7 +75,7 @@ def build(out, settings_path, vibrate=None, task="pick the cube"):
     robot = sim_robot(pipe.config, pipe.dt)
     cams = None
     if settings.cameras.names:
-        from teledex_rt.record.cameras import CameraRig
+        from teledex_rt.robot.cameras import CameraRig
 
         cams = CameraRig(robot, settings.cameras, pipe.config.model.ee_frame)
     demo = DemoFile(out, env_args(pipe, "default"), layout_for(pipe, robot, settings),

@@ -71,7 +71,7 @@ def _build(args: argparse.Namespace, live: bool = False, name: str = "", shared=
         pipe.reset(q_start)
     cameras = None
     if settings.cameras.names:
-        from .cameras import CameraRig, CameraWorker
+        from ..robot.cameras import CameraRig, CameraWorker
 
         # live: rendered on their own thread, so the cameras never slow the control loop
         cameras = (CameraWorker if live else CameraRig)(robot, settings.cameras, pipe.config.model.ee_frame)

@@ -155,9 +155,8 @@ def replay_episode(path: str | os.PathLike, episode: int, video: str | None = No
                     robot.set_target(tick.target_pos, tick.ee_quat)
                 movie.tick(tick.t)
             st = robot.read_state()
-            d = robot.data
             q_cmd, _ = tick.robot_command()
-            row = {"actions": q_cmd, "states": np.concatenate([d.qpos, d.qvel]),
+            row = {"actions": q_cmd, "states": robot.sim_state(),
                    "obs/joint_pos": st.q[:pipe.model.n], "obs/joint_vel": st.dq[:pipe.model.n],
                    "obs/ee_pos": tick.ee_pos, "obs/ee_quat": tick.ee_quat,
                    "obs/target_pos": np.full(3, np.nan) if tick.target_pos is None else tick.target_pos,

@@ -9,13 +9,17 @@ Rendering never changes the simulation (it only recomputes kinematics with ``mj_
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import ConfigError
-from ..robot.mujoco_scene import SCENE_CAMERA
-from ..robot.render import FreeCamera, Offscreen, name_id, new_data
-from .settings import CameraSettings
+from .mujoco_scene import SCENE_CAMERA
+from .render import FreeCamera, Offscreen, name_id, new_data
+
+if TYPE_CHECKING:  # the recording's settings type, for the annotations only (this room does not import record/)
+    from ..record.settings import CameraSettings
+
 
 
 class CameraRig:
