@@ -76,105 +76,35 @@ def check_start(pipe, robot) -> np.ndarray:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    """``teledex-rt run``: the arguments checked before anything connects, then the robot, the phone's
+    source, the loop until Ctrl-C (or the trace's end, or ``--duration``), and a summary line."""
     from ..loop import ControlLoop, TraceFeed
 
     headless_gl()
     pipe = build_pipeline(args)
     robot = make_robot(args, pipe)
-    if robot.rate is not None and args.rate is None and abs(pipe.rate - robot.rate) > 1e-9:
-        raise ConfigError("rate", pipe.rate, f"{robot.rate:g} Hz for --driver {args.driver} (controller "
-                                             f"{pipe.config.name}: set rate = {robot.rate:g})")
     prefix = source_prefix(args)
-    if args.trace and prefix:
-        raise ConfigError("--trace", args.trace, "without --source (a trace is the stream; so is the Zenoh source)")
-    if args.ros2:
-        from ..link.ros2 import type_store, check_namespace
-
-        ros_ns = check_namespace(args.ros2_namespace or prefix or f"teledex/{pipe.config.name}")
-        if not 0 <= args.ros2_domain <= 232:
-            raise ConfigError("--ros2-domain", args.ros2_domain, "a ROS 2 domain id, an integer in [0, 232]")
-        type_store()  # the ros2 extra is there, before any robot is connected
-        if not (0 < args.ros2_rate <= pipe.rate):
-            raise ConfigError("--ros2-rate", args.ros2_rate, f"a rate in (0, {pipe.rate:g}] Hz (the control rate)")
-    out = None
-    if args.out:
-        out_file("--out", args.out, what="ticks")
-        try:
-            out = open(args.out, "x", encoding="utf-8")  # created new: never over someone's data
-        except OSError as exc:  # raced by another program, or not writable
-            raise ConfigError("--out", args.out, f"a new file that can be created ({exc.strerror})") from None
-    src = session = ros = None
+    ros_ns = _check_run_args(args, pipe, robot, prefix)
+    out = _new_ticks_file(args)
+    src = ros = None
     try:
         robot.connect()
         q0 = check_start(pipe, robot)
         pipe.reset(q0)
-        if prefix:
-            src = PhoneSource.from_zenoh(args, prefix)
-            where = f"Zenoh {prefix}/phone (ticks on {prefix}/ticks)"
-        elif args.trace:
-            import time
-
-            from ..link.trace import read_trace
-
-            src = PhoneSource(TraceFeed(read_trace(args.trace, events=True), time.monotonic), time.monotonic)
-            where = f"trace {args.trace} (real time)"
-        else:
-            from ..link.server import LinkServer
-
-            src = PhoneSource.from_link(LinkServer(link_config(args, args.bind, pipe.config.supervisor.stale_after,
-                                                               args.capture)))
-            where = f"the phone (port {src.start(args.bind, args.no_qr, args.web)})"
-        feed, zfeed, session = src.feed, src.zfeed, src.session
-        if args.ros2:
-            from ..link.ros2 import Ros2Publisher
-
-            if session is None:
-                session = src.session = zenoh_session(args)  # closed with the source
-            ros = Ros2Publisher(session, ros_ns, pipe.config.model.joints, pipe.config.model.base_frame,
-                                mode=args.ros2, domain=args.ros2_domain, rate=args.ros2_rate)
-            print(f"ROS 2 ({args.ros2}): /{ros_ns}/joint_command, joint_states, ee_target, status at "
-                  f"{args.ros2_rate:g} Hz" + (f" (domain {args.ros2_domain})" if args.ros2 == "rmw" else ""), flush=True)
+        src, where = _open_source(args, pipe, prefix)
+        if ros_ns is not None:
+            ros = _ros2_publisher(args, pipe, src, ros_ns)
         mode = "DRY RUN: nothing is sent" if args.dry_run else f"enable: {pipe.config.supervisor.enable}"
         print(f"{pipe.config.name} via {args.driver} at {pipe.rate:.0f} Hz from {where}; start "
               f"q = {np.round(q0, 3).tolist()} rad; {mode}; Ctrl-C {'brakes and stops' if robot.real else 'stops'}",
               flush=True)
-        loop = ControlLoop(pipe, feed, robot, clock=src.clock)
+        loop = ControlLoop(pipe, src.feed, robot, clock=src.clock)
         loop.measure = out is not None or ros is not None
         signal.signal(signal.SIGINT, lambda *_: loop.stop_event.set())
         signal.signal(signal.SIGTERM, lambda *_: loop.stop_event.set())
-        if isinstance(feed, TraceFeed):
-            feed.start()
-        last = [-1.0]
-
-        def on_tick(tick):
-            st, cmd = loop.state, loop.command
-            src.notify(tick)
-            if ros is not None and not args.dry_run:
-                ros.tick(tick, None if st is None else st.q, None if st is None else st.dq)
-            if out is not None or zfeed is not None:
-                line = tick.to_json()
-                if st is not None:
-                    line["q_measured"] = st.q.tolist()
-                    line["dq_measured"] = st.dq.tolist()
-                line["sent"] = bool(cmd.sent) if cmd is not None else False
-                if cmd is not None and cmd.limited:
-                    line["q_sent"] = cmd.q.tolist()  # the robot's own limits changed the step
-                if out is not None:
-                    out.write(json.dumps(line, separators=(",", ":")) + "\n")
-                if zfeed is not None:
-                    zfeed.publish_tick(line)
-            if isinstance(feed, TraceFeed) and feed.done.is_set() and args.duration == 0 \
-                    and tick.t - feed.end_time > args.tail:
-                loop.stop_event.set()
-            if tick.t - last[0] >= 1.0 and not args.quiet:
-                last[0] = tick.t
-                h = robot.health()
-                shown = f"{tick.status.value:<8} {tick.reason[:40]:<40}"
-                if args.dry_run and cmd is not None:
-                    shown += f" would send q={np.round(cmd.q, 3).tolist()}"
-                print(f"{shown} lost cycles {h.lost_cycles}, limited {h.limited}", file=sys.stderr, flush=True)
-
-        stats = loop.run(duration=args.duration or None, on_tick=on_tick)
+        if isinstance(src.feed, TraceFeed):
+            src.feed.start()
+        stats = loop.run(duration=args.duration or None, on_tick=_on_tick(args, loop, robot, src, out, ros))
     finally:
         if src is not None and isinstance(src.feed, TraceFeed):
             src.feed.stop()
@@ -198,6 +128,109 @@ def cmd_run(args: argparse.Namespace) -> int:
           f" robot faults {st['faults']}, recovered {st['recoveries']}, rate-limited commands {st['limited']}",
           flush=True)
     return 0
+
+
+def _check_run_args(args: argparse.Namespace, pipe, robot, prefix: str) -> str | None:
+    """Everything ``run`` can refuse before a robot is connected; the ROS 2 namespace with ``--ros2``."""
+    if robot.rate is not None and args.rate is None and abs(pipe.rate - robot.rate) > 1e-9:
+        raise ConfigError("rate", pipe.rate, f"{robot.rate:g} Hz for --driver {args.driver} (controller "
+                                             f"{pipe.config.name}: set rate = {robot.rate:g})")
+    if args.trace and prefix:
+        raise ConfigError("--trace", args.trace, "without --source (a trace is the stream; so is the Zenoh source)")
+    if not args.ros2:
+        return None
+    from ..link.ros2 import check_namespace, type_store
+
+    ros_ns = check_namespace(args.ros2_namespace or prefix or f"teledex/{pipe.config.name}")
+    if not 0 <= args.ros2_domain <= 232:
+        raise ConfigError("--ros2-domain", args.ros2_domain, "a ROS 2 domain id, an integer in [0, 232]")
+    type_store()  # the ros2 extra is there, before any robot is connected
+    if not (0 < args.ros2_rate <= pipe.rate):
+        raise ConfigError("--ros2-rate", args.ros2_rate, f"a rate in (0, {pipe.rate:g}] Hz (the control rate)")
+    return ros_ns
+
+
+def _new_ticks_file(args: argparse.Namespace):
+    """``--out``, created new (never over someone's data), or None."""
+    if not args.out:
+        return None
+    out_file("--out", args.out, what="ticks")
+    try:
+        return open(args.out, "x", encoding="utf-8")
+    except OSError as exc:  # raced by another program, or not writable
+        raise ConfigError("--out", args.out, f"a new file that can be created ({exc.strerror})") from None
+
+
+def _open_source(args: argparse.Namespace, pipe, prefix: str) -> tuple[PhoneSource, str]:
+    """The phone's stream (Zenoh, a trace in real time, or this machine's link, started) and where it is."""
+    if prefix:
+        return PhoneSource.from_zenoh(args, prefix), f"Zenoh {prefix}/phone (ticks on {prefix}/ticks)"
+    if args.trace:
+        import time
+
+        from ..link.trace import read_trace
+        from ..loop import TraceFeed
+
+        feed = TraceFeed(read_trace(args.trace, events=True), time.monotonic)
+        return PhoneSource(feed, time.monotonic), f"trace {args.trace} (real time)"
+    from ..link.server import LinkServer
+
+    src = PhoneSource.from_link(LinkServer(link_config(args, args.bind, pipe.config.supervisor.stale_after,
+                                                       args.capture)))
+    return src, f"the phone (port {src.start(args.bind, args.no_qr, args.web)})"
+
+
+def _ros2_publisher(args: argparse.Namespace, pipe, src: PhoneSource, ros_ns: str):
+    """``--ros2``: the publisher of the commands, on the source's Zenoh session (or a new one, closed with
+    the source)."""
+    from ..link.ros2 import Ros2Publisher
+
+    if src.session is None:
+        src.session = zenoh_session(args)
+    ros = Ros2Publisher(src.session, ros_ns, pipe.config.model.joints, pipe.config.model.base_frame,
+                        mode=args.ros2, domain=args.ros2_domain, rate=args.ros2_rate)
+    print(f"ROS 2 ({args.ros2}): /{ros_ns}/joint_command, joint_states, ee_target, status at "
+          f"{args.ros2_rate:g} Hz" + (f" (domain {args.ros2_domain})" if args.ros2 == "rmw" else ""), flush=True)
+    return ros
+
+
+def _on_tick(args: argparse.Namespace, loop, robot, src: PhoneSource, out, ros):
+    """The loop's ``on_tick``: the browser's state, ROS 2, the TICKS line (file and Zenoh), the trace's
+    end, the status line once a second."""
+    from ..loop import TraceFeed
+
+    feed, zfeed = src.feed, src.zfeed
+    last = [-1.0]
+
+    def on_tick(tick):
+        st, cmd = loop.state, loop.command
+        src.notify(tick)
+        if ros is not None and not args.dry_run:
+            ros.tick(tick, None if st is None else st.q, None if st is None else st.dq)
+        if out is not None or zfeed is not None:
+            line = tick.to_json()
+            if st is not None:
+                line["q_measured"] = st.q.tolist()
+                line["dq_measured"] = st.dq.tolist()
+            line["sent"] = bool(cmd.sent) if cmd is not None else False
+            if cmd is not None and cmd.limited:
+                line["q_sent"] = cmd.q.tolist()  # the robot's own limits changed the step
+            if out is not None:
+                out.write(json.dumps(line, separators=(",", ":")) + "\n")
+            if zfeed is not None:
+                zfeed.publish_tick(line)
+        if isinstance(feed, TraceFeed) and feed.done.is_set() and args.duration == 0 \
+                and tick.t - feed.end_time > args.tail:
+            loop.stop_event.set()
+        if tick.t - last[0] >= 1.0 and not args.quiet:
+            last[0] = tick.t
+            h = robot.health()
+            shown = f"{tick.status.value:<8} {tick.reason[:40]:<40}"
+            if args.dry_run and cmd is not None:
+                shown += f" would send q={np.round(cmd.q, 3).tolist()}"
+            print(f"{shown} lost cycles {h.lost_cycles}, limited {h.limited}", file=sys.stderr, flush=True)
+
+    return on_tick
 
 
 def add_parsers(sub) -> None:
