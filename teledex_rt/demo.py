@@ -255,7 +255,7 @@ def _added_lag_ms(rows: list, items: list) -> float:
     """The feel suite's added lag (teledex_rt.feel.lag_fit) over the longest uninterrupted tracking run
     (each re-engagement anchors the mapping anew, so one rigid fit holds only within a run)."""
     from .feel import lag_fit
-    from .link.wire import Sample
+    from .types import Sample
     from .pipeline import Status
 
     best, start = (0, 0), None
@@ -319,7 +319,7 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
         from .video import SceneVideo
 
         movie = SceneVideo(video, sim)
-    from .link.wire import Sample
+    from .types import Sample
 
     samples = [x for x in items if isinstance(x, Sample)]
     phone = []  # (t, position, rotation): each raw phone sample mapped into the base frame, while tracking

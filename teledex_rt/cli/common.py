@@ -16,14 +16,6 @@ from ..errors import ConfigError
 log = logging.getLogger("teledex_rt.cli")
 
 
-def headless_gl() -> None:
-    """:func:`teledex_rt.robot.render.headless_gl` (EGL when there is no display), imported when called so
-    that building the parser loads nothing of the robot room."""
-    from ..robot.render import headless_gl as egl_unless_displayed
-
-    egl_unless_displayed()
-
-
 def setup_logging(verbose: int) -> None:
     """``-v``: INFO, ``-vv``: DEBUG (websockets' own debug lines only at ``-vv``)."""
     level = logging.WARNING - 10 * min(verbose, 2)

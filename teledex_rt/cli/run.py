@@ -26,7 +26,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..paths import out_file
-from .common import (PhoneSource, build_pipeline, headless_gl, link_args, link_config, live_args, source_prefix, zenoh_args,
+from .common import (PhoneSource, build_pipeline, link_args, link_config, live_args, source_prefix, zenoh_args,
                      zenoh_session)
 
 log = logging.getLogger(__name__)
@@ -79,6 +79,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     """``teledex-rt run``: the arguments checked before anything connects, then the robot, the phone's
     source, the loop until Ctrl-C (or the trace's end, or ``--duration``), and a summary line."""
     from ..loop import ControlLoop, TraceFeed
+    from ..robot.render import headless_gl
 
     headless_gl()
     pipe = build_pipeline(args)

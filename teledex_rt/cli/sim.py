@@ -10,11 +10,13 @@ import sys
 
 from ..errors import ConfigError
 from ..paths import out_file, out_folder
-from .common import (PhoneSource, build_pipeline, headless_gl, link_args, link_config, live_args, pipeline_args,
+from .common import (PhoneSource, build_pipeline, link_args, link_config, live_args, pipeline_args,
                      source_prefix, zenoh_args)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from ..robot.render import headless_gl
+
     headless_gl()
     out_folder("--out", args.out)
     if not (0.05 <= args.speed <= 20.0):
@@ -46,6 +48,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..link.trace import read_trace
+    from ..robot.render import headless_gl
 
     headless_gl()
     out_file("--out", args.out)
@@ -103,6 +106,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     headless = args.headless or not os.environ.get("DISPLAY")
     if headless:
+        from ..robot.render import headless_gl
+
         headless_gl()
     prefix = source_prefix(args)
     pipe = build_pipeline(args)
@@ -162,6 +167,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    from ..robot.render import headless_gl
+
     headless_gl()
     from ..bench import SUITES, run
 

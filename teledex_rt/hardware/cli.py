@@ -69,7 +69,7 @@ def run_cli(args: argparse.Namespace) -> int:
     from .build import build, build_release
 
     if not args.no_render:
-        from ..cli.common import headless_gl
+        from ..robot.render import headless_gl
 
         headless_gl()
     if args.release:

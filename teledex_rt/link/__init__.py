@@ -1,7 +1,8 @@
 """The phone link: wire format, validation, the WebSocket server, traces.
 
-Lazy: ``wire`` (Sample, the parser) and ``trace`` (LinkEvent, traces) are the neutral types every stage
-may import; the server (websockets) loads only when ``LinkServer`` & co. are asked for.
+Lazy: ``wire`` (the parser) and ``trace`` (traces) load numpy only; ``Sample`` and ``LinkEvent`` are
+:mod:`teledex_rt.types`' (the neutral types every stage imports), named here too; the server
+(websockets) loads only when ``LinkServer`` & co. are asked for.
 """
 
 import importlib

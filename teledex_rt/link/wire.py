@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import check_number
-from ..types import N_LANDMARKS, Sample, readonly as _readonly  # noqa: F401  (re-exported)
+from ..types import N_LANDMARKS, Sample, readonly as _readonly
 
 log = logging.getLogger(__name__)
 

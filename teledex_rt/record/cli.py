@@ -92,7 +92,7 @@ def _say(line: str) -> None:
 
 def cmd_record(args: argparse.Namespace) -> int:
     """Record episodes: live from the phone, or offline ``--from-trace`` on trace time."""
-    from ..cli.common import headless_gl
+    from ..robot.render import headless_gl
 
     headless_gl()
     from .session import Recorder
@@ -321,7 +321,7 @@ def _record_robots(args: argparse.Namespace, sources: list[str], robots: list[st
 
 
 def cmd_replay_episode(args: argparse.Namespace) -> int:
-    from ..cli.common import headless_gl
+    from ..robot.render import headless_gl
 
     headless_gl()
     from .replay import replay_episode
