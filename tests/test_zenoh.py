@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import signal
@@ -39,7 +40,7 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
     server = serve(prefix, port, zport)
     ctrl = subprocess.Popen(CLI + ["run", "--robot", "xarm7", "--driver", "sim", "--source", f"zenoh:{prefix}",
                                    "--zenoh-connect", f"tcp/127.0.0.1:{zport}", "--no-multicast",
-                                   "--out", str(out), "--quiet", "--no-qr", "--link-port", str(free_port())],
+                                   "--out", str(out), "-v", "--quiet", "--no-qr", "--link-port", str(free_port())],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, MUJOCO_GL="egl"))
     R = np.eye(3)
@@ -58,6 +59,9 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
         # the controller dates the new server's clock, and follows it only once the first server has been
         # silent for the feed's 3 s grace: the released frames must come after both
         time.sleep(max(1.5, t_kill + 3.5 - time.monotonic()))
+        t_new = time.monotonic()
+        phone.play([app_frame(R, [0, 0, 0], button=True)] * 30)  # its button held from the start: no start
+        t_release = time.monotonic()
         phone.play([app_frame(R, [0, 0, 0])] * 60)  # released: re-engaging needs a press (a second of them)
         phone.play([app_frame(R, [0, 0.03 * min(1.0, i / 60), 0], button=True) for i in range(150)])
         phone.close()
@@ -79,9 +83,11 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
     # held within stale_after (0.2 s) of the kill (the monotonic clock is the machine's: same in both processes)
     held = [i for i in range(before, len(ticks)) if ticks[i]["reason"] == "stale stream"]
     assert held and t[held[0]] - t_kill < 0.2 + 0.1
-    # re-anchored on the restarted server: tracking again, and never a jump
+    # re-anchored on the restarted server, a new phone: tracking again after its release and press only,
+    # and never a jump
     again = [i for i in range(held[0], len(ticks)) if status[i] == "tracking"]
-    assert again
+    seen = collections.Counter((status[i], ticks[i]["reason"]) for i in range(held[0], len(ticks)))
+    assert again and t[again[0]] > t_release, (seen, t_new, err[-3000:])
     np.testing.assert_allclose(ee[again[-1]] - ee[again[0]], [0, 0, 0.03], atol=0.008)
     steps = np.linalg.norm(np.diff(ee, axis=0), axis=1)
     assert steps.max() < 0.002  # [m] per 2 ms tick
@@ -110,9 +116,15 @@ def _sessions():
     return a, b
 
 
-def _frame(pub: ZenohPublisher, link: _Link, y: float, age: float = 0.0) -> None:
-    msg = app_frame(np.eye(3), [0.0, y, 0.0], button=True)
+def _frame(pub: ZenohPublisher, link: _Link, y: float, age: float = 0.0, button: bool = True) -> None:
+    msg = app_frame(np.eye(3), [0.0, y, 0.0], button=button)
     pub.frame(link.now() - age, json.dumps(msg), msg)
+
+
+def _play(pub: ZenohPublisher, link: _Link, n: int, button: bool) -> None:
+    for _ in range(n):  # 60 Hz, in real time
+        _frame(pub, link, 0.0, button=button)
+        time.sleep(1 / 60)
 
 
 def _samples(feed: ZenohFeed, timeout: float = 1.0) -> list:
@@ -152,6 +164,64 @@ def test_the_consumer_judges_age_on_its_own_clock_and_follows_one_server():
         feed.close()
         pub.close()
         other.close()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_a_restarted_server_is_a_new_phone_even_when_its_connect_is_lost():
+    """The new server's connect event arrives while the dead one's grace runs (dropped): its phone is
+    still a new connection, so a button already held on it never starts the robot; release, press does."""
+    from teledex_rt.config import ControllerConfig
+    from teledex_rt.pipeline import Pipeline
+
+    a, b = _sessions()
+    pipe = Pipeline(ControllerConfig.load("xarm7"))
+    status = []
+
+    def run(feed):  # the pipeline over what arrived, ticking at each sample (as the loop would, coarser)
+        for x in feed.drain():
+            pipe.feed(x)
+            if isinstance(x, Sample):
+                status.append((x.conn, pipe.tick(x.t).status.value))
+
+    try:
+        l1, l2 = _Link(), _Link(skew=50.0)
+        old = ZenohPublisher(a, "teledex/n", l1)
+        feed = ZenohFeed(b, "teledex/n", grace=0.5)
+        new = ZenohPublisher(a, "teledex/n", l2)
+        t_end = time.monotonic() + 5
+        while len(feed._probes) < 2 and time.monotonic() < t_end:  # both servers' clocks dated
+            time.sleep(0.05)
+        old.event(l1.now(), "connect", "10.0.0.9:5000")
+        _play(old, l1, 12, button=False)
+        _play(old, l1, 30, button=True)
+        time.sleep(0.2)
+        run(feed)
+        assert status[-1] == (1, "tracking")
+        # the old server dies mid-stream; the new one's phone connects within the grace: that event is lost
+        new.event(l2.now(), "connect", "10.0.0.7:6000")
+        time.sleep(0.6)
+        _play(new, l2, 30, button=True)  # its first frames come with the button held
+        time.sleep(0.2)
+        items = feed.drain()
+        kinds = [(type(x).__name__, getattr(x, "kind", None), x.conn) for x in items]
+        assert kinds[:3] == [("LinkEvent", "disconnect", 1), ("LinkEvent", "connect", 2), ("Sample", None, 2)]
+        assert items[1].peer == "10.0.0.7:6000"
+        for x in items:
+            feed.feed._put(x)
+        n = len(status)
+        run(feed)
+        assert status[n:] and "tracking" not in {st for _, st in status[n:]}
+        _play(new, l2, 12, button=False)
+        _play(new, l2, 30, button=True)
+        time.sleep(0.2)
+        run(feed)
+        assert status[-1] == (2, "tracking")
+        assert any("second server" in k for k in feed.drops.snapshot())
+        feed.close()
+        old.close()
+        new.close()
     finally:
         a.close()
         b.close()

@@ -5,8 +5,9 @@ Key space, under a prefix per robot (``teledex/<robot>``, e.g. ``teledex/arm1``)
 
 - ``<prefix>/phone``: the phone server's stream, frames and connection events in arrival order, each a
   trace line (README "Trace format": ``{"t", "msg"}`` or ``{"t", "event", "peer", "code"}``) plus
-  ``"v": 1`` (this encoding's version), ``"src"`` (the publishing server's random id) and ``"seq"``
-  (its sequence number). ``t`` is the server's link clock [s]. A flood's frames that the link dropped
+  ``"v": 1`` (this encoding's version), ``"src"`` (the publishing server's random id), ``"seq"``
+  (its sequence number), ``"conn"`` (the number of phone connections the server has published, the
+  current one's) and ``"peer"`` (that phone). ``t`` is the server's link clock [s]. A flood's frames that the link dropped
   unread (``over_rate``) are counted at the server and not published.
 - ``<prefix>/clock``: a queryable answering ``{"v": 1, "src", "t": <the server's link clock now>}``.
 - ``<prefix>/haptics``: ``{"v": 1, "duration", "intensity", "sharpness"}`` from a controller to the phone
@@ -29,7 +30,11 @@ Safety at the consumer (:class:`ZenohFeed`):
   dropped (counted) until the first estimate.
 - **Silence.** A lost Zenoh session, a dead server or a partition means no frames: the stream goes stale
   and the pipeline holds, as for a lost phone. A server that comes back is a new connection: the
-  operator re-engages with a fresh press, the mapping re-anchors, nothing jumps.
+  operator re-engages with a fresh press, the mapping re-anchors, nothing jumps. A connection is the
+  pair (``src``, ``conn``): when a line of another pair arrives without its connect event (lost on the
+  network, sent before the clock was dated, or during another server's ``grace``), the consumer makes
+  the disconnect of the old phone and the connect of the new one itself, so the new phone is never
+  taken for the old one (it could otherwise start the robot with its button already held).
 - **One source.** The first server heard on the key is in control; frames from another ``src`` are
   dropped (counted) until the current one has been silent for ``grace`` [s].
 """
@@ -95,6 +100,7 @@ class ZenohPublisher:
         self.prefix, self.link = prefix.rstrip("/"), link
         self.src = secrets.token_hex(6)
         self._seq = 0
+        self._conn, self._peer = 0, ""  #: the current phone connection's number (connects published) and phone
         self._lock = threading.Lock()
         self.haptics_dropped = 0
         self._pub = session.declare_publisher(f"{self.prefix}/phone")
@@ -104,7 +110,10 @@ class ZenohPublisher:
     def _put(self, line: dict) -> None:
         with self._lock:
             self._seq += 1
-            line.update(v=VERSION, src=self.src, seq=self._seq)
+            if line.get("event") == "connect":
+                self._conn, self._peer = self._conn + 1, str(line.get("peer", ""))
+            line.update(v=VERSION, src=self.src, seq=self._seq, conn=self._conn)
+            line.setdefault("peer", self._peer)
             try:
                 self._pub.put(_dumps(line))
             except ValueError:  # a frame holding inf: the trace keeps its text; so do we
@@ -164,12 +173,14 @@ class ZenohFeed:
         self._lock = threading.Lock()
         self._src: str | None = None
         self._seq = 0
+        self._remote_conn: object = None  #: the followed server's connection number (``conn``) now
         self._last_heard = -1e9
         self._remote_open = False
         self.offset: float | None = None  #: the followed server's clock - ours [s]
         self.rtt: float | None = None  #: round trip of the estimate in use [s]
         self._probes: dict[str, list[tuple[float, float]]] = {}  #: per server: (round trip, offset)
         self._stop = threading.Event()
+        self._probe_now = threading.Event()  #: a server without a clock estimate was heard: query now
         self._sub = session.declare_subscriber(f"{self.prefix}/phone", self._on_sample)
         self._haptics = session.declare_publisher(f"{self.prefix}/haptics")
         self._ticks = session.declare_publisher(f"{self.prefix}/ticks")
@@ -209,7 +220,8 @@ class ZenohFeed:
                             self._estimate()
             except Exception as exc:  # noqa: BLE001 - the server is away: no new estimate
                 log.debug("clock query: %s", exc)
-            self._stop.wait(0.5)
+            self._probe_now.wait(0.5)
+            self._probe_now.clear()
 
     def _estimate(self) -> None:
         """The offset of the followed server (or, before one is followed, of any that answered)."""
@@ -237,12 +249,9 @@ class ZenohFeed:
                     return
                 if src not in self._probes:  # its clock is not known yet: its frames cannot be dated
                     self.drops.count("zenoh: no clock estimate yet", f"src {src}")
+                    self._probe_now.set()
                     return
-                if self._src is not None and self._remote_open:  # the old server went silent: its phone is gone
-                    r = self.reader
-                    items.append((("event", now, "disconnect", r.peer, 1006),
-                                  LinkEvent(now, "disconnect", r.peer, r.conn, 1006)))
-                self._src, self._seq, self._remote_open = src, 0, False
+                self._src, self._seq = src, 0
                 self._estimate()
                 log.info("zenoh: following server %s on %s", src, self.prefix)
             if not isinstance(seq, int) or seq <= self._seq:
@@ -251,6 +260,7 @@ class ZenohFeed:
             self._seq = seq
             self._last_heard = now
             t = float(obj["t"]) - self.offset  # the publisher's arrival time on our clock
+            items += self._new_connection(src, obj, t)
             it = self.reader.item(dict(obj, t=t))
             if isinstance(it, LinkEvent):
                 self._remote_open = it.kind == "connect"
@@ -272,6 +282,24 @@ class ZenohFeed:
                      else self.feed.on_disconnect(it.peer, it.conn, it.code))
                 elif it is not None:
                     self.feed.on_sample(it)
+
+    def _new_connection(self, src: str, obj: dict, t: float) -> list:
+        """The events a line of another connection than the current one implies, in order (under the lock):
+        the old phone's disconnect if it was open, and the new one's connect when this line is not it."""
+        conn = obj.get("conn")
+        if (src, conn) == self._remote_conn:
+            return []
+        self._remote_conn = (src, conn)
+        out, r = [], self.reader
+        if self._remote_open:  # its disconnect never came (the server died, or the event was lost)
+            out.append((("event", t, "disconnect", r.peer, 1006), LinkEvent(t, "disconnect", r.peer, r.conn, 1006)))
+            self._remote_open = False
+        if obj.get("event") != "connect":  # a frame (or a disconnect) of a connection whose connect was lost
+            peer = obj.get("peer")
+            it = r.item({"t": t, "event": "connect", "peer": peer if isinstance(peer, str) else ""})
+            self._remote_open = True
+            out.append((("event", t, "connect", it.peer, None), it))
+        return out
 
     # ---- back to the phone, and out ------------------------------------------------------------------
     def vibrate(self, duration: float = 0.1, intensity: float = 1.0, sharpness: float = 1.0) -> bool:
