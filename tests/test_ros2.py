@@ -125,8 +125,12 @@ def test_run_publishes_its_commands_as_rmw_zenoh_topics(tmp_path):
     assert seqs[0] >= 1 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     moved = [Cdr(p).pose_stamped() for p, _, _ in got["pose"]]
     assert moved and all(f == "link_base" for _, f, _ in moved)
-    z_up = moved[-1][2][2] - moved[0][2][2]
-    assert 0.03 < z_up < 0.045, z_up  # the phone went 4 cm up; the pose while tracking followed it
+    # the pose while tracking followed the phone 4 cm up: from the EE where tracking began (the ticks', as
+    # the subscriber may meet the session after the first ones) to the last pose it received, a tick's EE
+    engaged = next(x for x in lines if x["status"] == "tracking")
+    assert any(np.allclose(moved[-1][2][:3], x["ee_pos"], atol=1e-9) for x in lines)
+    z_up = moved[-1][2][2] - engaged["ee_pos"][2]
+    assert 0.03 < z_up < 0.045, z_up
     status = [Cdr(p).string() for p, _, _ in got["status"]]
     assert "tracking" in status and status[-1] == "hold: disconnect"  # the trace ends with the phone leaving
 
