@@ -101,6 +101,35 @@ def test_qp_matches_the_qpsolvers_reference_and_respects_every_limit(robot):
     assert compared >= 20
 
 
+@pytest.mark.parametrize("name", ["xarm7", "panda"])  # (the 5-joint so100 cannot hold its orientation: rows bind)
+def test_a_qp_no_constraint_binds_is_solved_by_its_minimum_and_one_that_binds_by_proxsuite(name):
+    """Near targets (the usual tick: the hand a little away from the EE): the cost's minimum, exact, is
+    taken without proxsuite; far targets (the acceleration bounds bind): proxsuite solves. Both equal the
+    daqp reference."""
+    cfg = ControllerConfig.load(name)
+    model = KinematicModel(cfg.model, cfg.limits)
+    dt = 1 / 500
+    ik = DiffIK(model, cfg, dt)
+    rng = np.random.default_rng(5)
+    for reach, path in ((1e-4, "free_solves"), (0.5, "solves")):
+        before = (ik.free_solves, ik.solves)
+        for _ in range(15):
+            q = np.clip(model.home + rng.uniform(-1e-3, 1e-3, model.n), model.lower, model.upper)  # at rest
+            p, R = model.fk(q)
+            ik.frame_task.set_target(p + rng.uniform(-reach, reach, 3), R)
+            prob = ik.problem(ik.configuration(q, np.zeros(model.n)))
+            n_free = ik.free_solves
+            res = ik.step(q, np.zeros(model.n))
+            ref = prob.solve_reference("daqp")
+            assert res.status == IKStatus.OK and ref is not None
+            free = ik.free_solves > n_free
+            np.testing.assert_allclose(res.dq, np.clip(ref, prob.lb, prob.ub), atol=1e-9 if free else 1e-5)
+            if free:  # taken as the minimum: exact, and it satisfies every row
+                assert (prob.C @ res.dq <= prob.u + 1e-12).all() and (prob.C @ res.dq >= prob.l - 1e-12).all()
+        done = {"free_solves": ik.free_solves - before[0], "solves": ik.solves - before[1]}
+        assert done[path] >= 12, (reach, done)
+
+
 @pytest.mark.parametrize("name", ["xarm7", "panda"])
 def test_heavy_weights_still_solve_exactly_without_falling_back(name):
     """Weights at the top of their range (1e6, no posture, damping 1e-12): the solver's residuals
@@ -316,6 +345,7 @@ def test_the_control_path_never_compiles_and_takes_any_float_input():
             assert res.status == IKStatus.OK
             q, dq = res.q, res.dq
     assert len(ik_kernel.assemble.signatures) == 1 and len(ik_kernel.integrate.signatures) == 1
+    assert len(ik_kernel.free_minimum.signatures) == 1
 
 
 def test_task_objectives_are_the_least_squares_of_error_and_jacobian(robot):

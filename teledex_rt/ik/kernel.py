@@ -106,6 +106,7 @@ _OUT1 = types.Array(_f8, 1, "C")
 #                         J     p     rot_err jlog  q     dq    dv_lo dv_hi tracking       frame   posture const   out
 _ASSEMBLE = types.void(_IN2, _IN1, _IN1, _IN2, _IN1, _IN1, _IN1, _IN1, types.boolean, _TERMS, _TERMS, _TERMS, _OUT1)
 _INTEGRATE = types.boolean(_IN1, _IN1, _IN1, _IN1, _f8, _TERMS, _OUT1, _OUT1)
+_FREE = types.boolean(_OUT1, _OUT1)
 
 
 @_compiled(_ASSEMBLE)
@@ -230,6 +231,43 @@ def assemble(J, p, rot_err, jlog, q, dq, dv_lo, dv_hi, tracking, frame, posture,
         l[3 + h] = -BIG
         for j in range(n):
             C[3 + h, j] = -(ws[3 + h, 0] * J[0, j] + ws[3 + h, 1] * J[1, j] + ws[3 + h, 2] * J[2, j])
+
+
+@_compiled(_FREE)
+def free_minimum(out, x):  # pragma: no cover - compiled
+    """The QP's solution when no constraint binds: the minimum of its cost alone, x = -H^-1 g (numpy's
+    solve), if it satisfies every row l <= C x <= u exactly. A strictly convex QP (H >= damping > 0)
+    whose unconstrained minimum is feasible has that minimum as its solution (the KKT conditions
+    with all multipliers zero), so no iteration is needed.
+
+    Args:
+        out: :func:`pack_outputs` buffer of H, g, C, lu, as :func:`assemble` (and any task or limit
+            added after it) left it. x: (n,) written with the solution when there is one.
+
+    Returns False (x untouched) when a row would be violated, H is singular or the solve is not
+    finite: the QP solver decides.
+    """
+    n = x.shape[0]
+    rows = (out.shape[0] - n * n - n) // (n + 2)
+    h0, g0, c0, lu0, size = _output_layout(n, rows)
+    H = out[h0:g0].reshape((n, n))
+    C = out[c0:lu0].reshape((rows, n))
+    lu = out[lu0:size].reshape((2, rows))
+    try:
+        xs = np.linalg.solve(H, -out[g0:c0])
+    except Exception:  # noqa: BLE001 - singular to machine precision: never raise in the control path
+        return False
+    for i in range(n):
+        if not math.isfinite(xs[i]):
+            return False
+    for r in range(rows):
+        c = 0.0
+        for j in range(n):
+            c += C[r, j] * xs[j]
+        if not (lu[0, r] <= c <= lu[1, r]):
+            return False
+    x[:] = xs
+    return True
 
 
 @_compiled(_INTEGRATE)

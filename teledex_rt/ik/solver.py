@@ -1,6 +1,7 @@
 """The IK's QP and its solver: :class:`DiffIK` composes the tasks and limits into one QP a tick (compiled
-assembly, :mod:`teledex_rt.ik.kernel`), solved by proxsuite; :class:`QPProblem` is the same QP as
-numbers, with a qpsolvers reference solve."""
+assembly, :mod:`teledex_rt.ik.kernel`), solved by proxsuite wherever a constraint binds (where none does,
+the cost's own minimum is the solution: :func:`~teledex_rt.ik.kernel.free_minimum`); :class:`QPProblem` is
+the same QP as numbers, with a qpsolvers reference solve."""
 
 from __future__ import annotations
 
@@ -134,9 +135,11 @@ class DiffIK:
         self._tasks: tuple[Task, ...] = (self.frame_task, self.posture_task)
         self._limits: tuple[Limit, ...] = (*self.box_limits, self.workspace)
         self._compose()
+        self._x_free = np.empty(n)  #: the free minimum's solution (see _solve)
         self.failures = 0
         self.soft_solves = 0
-        self.solves = 0
+        self.solves = 0  #: QPs given to proxsuite (the hard one)
+        self.free_solves = 0  #: QPs whose unconstrained minimum was feasible: solved without proxsuite
 
     def _pack_constants(self) -> None:
         m = self.model
@@ -367,7 +370,12 @@ class DiffIK:
     PROX_RHO = 1e-9  #: proxsuite's primal proximal parameter for the hard QP (see reset)
 
     def _solve(self) -> np.ndarray | None:
-        """Solve the assembled QP: hard workspace, else soft (joint limits always hard)."""
+        """Solve the assembled QP: where no constraint binds, the cost's minimum (exact, no iteration: most
+        ticks, the arm bench counts them); else proxsuite, hard workspace, else soft (joint limits always
+        hard). proxsuite's warm start is its own last solution, however many ticks ago."""
+        if ik_kernel.free_minimum(self._out, self._x_free):
+            self.free_solves += 1
+            return self._x_free
         x = self._solve_hard()
         if x is None:
             l = np.where(self._l <= -ik_kernel.BIG, -np.inf, self._l)
