@@ -6,8 +6,10 @@ robot (``controllers/xarm7.toml``, ``controllers/panda.toml``; models from examp
 
 1. Stages of our tick, over the ticks (or samples) while the pipeline is tracking, after a warm-up
    replay, pooled over several replays: the filter (``PoseFilter.update``, once per phone sample),
-   the mapping (``Mapping.target``, once per sample), and per tick ``Tick.timings``: trajectory
-   (ruckig), ik (QP build + solve + FK of the command), qp (the proxsuite solve alone) and total.
+   the mapping (``Mapping.target``, once per sample), the coming tick's reference
+   (``CartesianTrajectory.prepare``, per tick, in the slack), and per tick ``Tick.timings``: trajectory
+   (the prepared reference taken), ik (QP build + solve + FK of the command), qp (the solve alone: the
+   free minimum, or proxsuite where a constraint binds) and total.
 2. The same end-effector reference (position, rotation and feedforward twist the IK got on each
    tracking tick, recorded from the pipeline) fed, segment by segment from the same start
    configuration, to three differential-IK steps at the same dt:
@@ -167,9 +169,9 @@ class Segment:
 def replay_pipeline(cfg: ControllerConfig, items: list, record: bool = False) -> dict:
     """One replay; the stage times of the tracking ticks, and (record) the EE reference by segment."""
     p = Pipeline(cfg)
-    times = {"filter": [], "mapping": [], "plan": [], "trajectory": [], "ik": [], "qp": [], "total": [],
+    times = {"filter": [], "mapping": [], "plan": [], "prepare": [], "trajectory": [], "ik": [], "qp": [], "total": [],
              "total_plan_in_tick": [], "total_after_samples": [], "total_other": []}
-    filt_update, map_target, plan = p.filter.update, p.mapping.target, p.trajectory.set_target
+    filt_update, map_target, plan, prepare = p.filter.update, p.mapping.target, p.trajectory.set_target, p.trajectory.prepare
     feed_many, tick_fn = p.feed_many, p.tick
     where = {"fed": False, "in_tick": False, "plan_in_tick": False}  # what came before / inside each tick
 
@@ -194,6 +196,11 @@ def replay_pipeline(cfg: ControllerConfig, items: list, record: bool = False) ->
         where["plan_in_tick"] |= where["in_tick"]  # a missed frame's prediction, planned inside the tick
         return out
 
+    def timed_prepare():
+        t0 = time.perf_counter()
+        prepare()
+        times["prepare"].append(time.perf_counter() - t0)  # the coming tick's reference, sampled in the slack
+
     def noted_feed(items, *a, **k):
         where["fed"] = True
         return feed_many(items, *a, **k)
@@ -207,7 +214,7 @@ def replay_pipeline(cfg: ControllerConfig, items: list, record: bool = False) ->
 
     p.filter.update = timed_filter  # instance attributes: this pipeline only
     p.mapping.target = timed_mapping
-    p.trajectory.set_target = timed_plan
+    p.trajectory.set_target, p.trajectory.prepare = timed_plan, timed_prepare
     p.feed_many, p.tick = noted_feed, noted_tick
     segments: list[Segment] = []
     q_prev, dq_prev = p.q.copy(), p.dq.copy()
@@ -449,7 +456,8 @@ def breakdown(cfg: ControllerConfig, segments: list[Segment], dt: float) -> dict
     ik, model = ours.ik, ours.model
     parts = {"kinematics at q (cached from the previous tick's FK)": [],
              "QP assembly (log3 + one compiled call: 2 tasks, 4 limits)": [],
-             "QP solve (proxsuite update + solve + checks)": [], "clip + integrate (compiled)": [],
+             "QP solve (the free minimum; where a row binds, proxsuite update + solve + checks)": [],
+             "clip + integrate (compiled)": [],
              "FK + Jacobian of the command (KinematicModel.fk)": [],
              "  of which pinocchio computeFrameJacobian (C++ call)": [], "quaternion of the command": []}
     keys = list(parts)
@@ -465,9 +473,11 @@ def breakdown(cfg: ControllerConfig, segments: list[Segment], dt: float) -> dict
             t1 = time.perf_counter()
             ik._assemble(conf, True)
             t2 = time.perf_counter()
+            n_free = ik.free_solves
             x = ik._solve()
             t3 = time.perf_counter()
-            iters.append(int(ik._qp.results.info.iter))
+            if ik.free_solves == n_free:  # proxsuite solved it
+                iters.append(int(ik._qp.results.info.iter))
             if x is None:
                 x = np.zeros(model.n)
             q_next, dq = np.empty(model.n), np.empty(model.n)
@@ -484,9 +494,11 @@ def breakdown(cfg: ControllerConfig, segments: list[Segment], dt: float) -> dict
             t8 = time.perf_counter()
             for k, v in zip(keys, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t7 - t6, t6 - t5, t8 - t7)):
                 parts[k].append(v)
-    it = np.array(iters)
+    it = np.array(iters if iters else [0])
+    n = len(parts[keys[0]])
     return ({k: stats_us(v) for k, v in parts.items()},
-            {"median": float(np.median(it)), "p99": float(np.percentile(it, 99)), "max": int(it.max())})
+            {"median": float(np.median(it)), "p99": float(np.percentile(it, 99)), "max": int(it.max()),
+             "solves": len(iters), "qps": n})
 
 
 def profile_ours(cfg: ControllerConfig, segments: list[Segment], dt: float, top: int = 25) -> str:
@@ -624,11 +636,14 @@ def markdown(results: list[dict], machine: dict, args) -> str:
          "| robot | stage | samples | median / p99 / max [us] |", "|---|---|---|---|"]
     labels = {"filter": "filter update (per phone sample)", "mapping": "mapping target (per sample / predicted missed frame)",
               "plan": "new target: ruckig plan (per sample, in the live loop's slack)",
-              "trajectory": "trajectory (sampling the plan, per tick)", "ik": "ik (QP build + solve + FK, per tick)",
-              "qp": "qp (IKResult.solve_time: proxsuite update + solve + checks)", "total": "total tick",
+              "prepare": "the coming tick's reference: sampling the plan (per tick, in the live loop's slack)",
+              "trajectory": "trajectory in the tick (the prepared reference; one not prepared is sampled here)",
+              "ik": "ik (QP build + solve + FK, per tick)",
+              "qp": "qp (IKResult.solve_time: the free minimum, else proxsuite update + solve + checks)",
+              "total": "total tick",
               "total_plan_in_tick": "  of which: ticks that planned a missed frame's prediction themselves",
               "total_after_samples": "  of which: ticks right after new samples (filter and plan just ran, in the slack)",
-              "total_other": "  of which: the other ticks (sampling the plan only)"}
+              "total_other": "  of which: the other ticks"}
     for r in results:
         for k, lab in labels.items():
             s = r["stages"][k]
@@ -650,7 +665,7 @@ def markdown(results: list[dict], machine: dict, args) -> str:
             st = row["settings"]
             is_ours = row["ik"].startswith("ours")
             gain = f"{st['gain_per_s']:g}/s + ff" if is_ours else f"{st['frame_task_gain']:g}"
-            solver = "proxsuite (warm)" if is_ours else row["solver"]
+            solver = "free minimum, else proxsuite (warm)" if is_ours else row["solver"]
             pe, re_, nx = row["pos_err_mm"], row["rot_err_mrad"], row["next_ref_pos_err_mm"]
             L.append(f"| {r['robot']} | {row['ik']} | {solver} | {gain} | {row['step_us']['n']} | {fmt(row['step_us'])} "
                      f"| {row['median_ratio']:.2f} | {row['p99_ratio']:.2f} | {pe['median']:.3f} / {pe['max']:.3f} "
@@ -674,8 +689,9 @@ def markdown(results: list[dict], machine: dict, args) -> str:
     for r in results:
         if "proxsuite_iterations" in r:
             it = r["proxsuite_iterations"]
-            L.append(f"- {r['robot']}: proxsuite iterations per solve median / p99 / max {it['median']:g} / "
-                     f"{it['p99']:g} / {it['max']}")
+            L.append(f"- {r['robot']}: QPs solved by their free minimum (no constraint binds) "
+                     f"{100 * (1 - it['solves'] / max(it['qps'], 1)):.1f} %; proxsuite solved {it['solves']} of "
+                     f"{it['qps']}, iterations per solve median / p99 / max {it['median']:g} / {it['p99']:g} / {it['max']}")
     for r in results:
         rp = r["replay"]
         L.append(f"- {r['robot']}: {rp['samples']} samples, {rp['ticks']} ticks ({rp['tracking_ticks']} tracking in "

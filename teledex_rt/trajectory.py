@@ -113,12 +113,14 @@ class CartesianTrajectory:
         self._x, self._dx, self._ddx = np.zeros(6), np.zeros(6), np.zeros(6)
         self._fresh = True  # _x, _dx, _ddx hold the state (else: ruckig's input + the frame)
         self._r_norm = 0.0  #: |rotation vector| of the state [rad]
+        self._ahead = None  #: the next period's sample, prepared (see prepare), or None
         self.errors = 0
         self.ready = False
 
     # ------------------------------------------------------------------ the target
     def _coordinates(self) -> None:
         """The given target as a parabola in coordinates about R_ref (rates and accelerations clamped)."""
+        self._ahead = None  # a prepared reference was of the old target
         self._state()  # the state, made absolute before the target's time restarts
         p, R, v, w, a, al = self._target
         r = pin.log3(self._R_ref.T.dot(R))
@@ -188,6 +190,7 @@ class CartesianTrajectory:
     def reset(self, position: np.ndarray, rotation: np.ndarray, twist: np.ndarray | None = None) -> None:
         """Start from this pose (and twist [m/s, rad/s], default rest), target = here, at rest."""
         self._otg = Ruckig(6, self.dt)  # no state from before the reset
+        self._ahead = None
         self._R_ref = rotation.copy()
         tw = np.zeros(6) if twist is None else np.asarray(twist, float)
         # rotation vector rate at r = 0 equals the body angular velocity
@@ -250,12 +253,39 @@ class CartesianTrajectory:
             log.debug("ruckig: %s", exc)
             return Result.Error
 
+    def prepare(self) -> None:
+        """Sample the next period's reference now (the live loop calls this in the period's slack): the
+        next :meth:`step` returns it, unless the target or the state changes first (then :meth:`step`
+        samples itself). Changes nothing :meth:`step` would not: the same reference either way. Only a
+        plan to sample is prepared (not a re-base, a re-framing or a refused plan: those stay in
+        :meth:`step`)."""
+        self._ahead = None
+        if self._r_norm < REBASE_ANGLE and not self._dirty and not self._parabola and self._plan_result in _OK:
+            self._ahead = self._sample(TrajectoryStatus.WORKING)
+
     def step(self) -> Reference:
         """Advance one control period. Only samples ruckig's plan, except where the target or the frame
-        changed since the last step (the plan is made where the target is set: at sample rate)."""
+        changed since the last step (the plan is made where the target is set: at sample rate); a
+        reference :meth:`prepare` sampled is only taken."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is None:
+            ahead = self._advance()
+            if isinstance(ahead, Reference):  # refused, and braking could not be planned either
+                return ahead
+        ref, e, pF, r_norm = ahead
+        self._e = e  # the new state: ruckig's error state at the state's time (+ the line's position)
+        self._fresh = False
+        self._tau += self.dt
+        if pF is not None:
+            self._pF = pF
+        self._r_norm = r_norm
+        self._plan_time = 0.0
+        return ref
+
+    def _advance(self):
+        """The period's re-base, re-framing and refusal handling, then :meth:`_sample`."""
         if self._r_norm >= REBASE_ANGLE:
             self._rebase()
-        dt = self.dt
         if self._dirty or self._parabola:
             self._reframe()
         res = self._plan_result
@@ -274,25 +304,27 @@ class CartesianTrajectory:
                 self._dirty = True
                 return Reference(p, R, np.zeros(6), TrajectoryStatus.ERROR, 0.0)
             status = TrajectoryStatus.ERROR
-        ct, self._plan_time = self._plan_time, 0.0
-        s_ = self._tau + dt - self._tauF  # time on the frame of the new state
-        self._e = e, de, _ = self._traj.at_time(s_)
-        self._fresh = False
-        self._tau += dt
+        return self._sample(status)
+
+    def _sample(self, status: TrajectoryStatus):
+        """The plan one period on from the state: (the Reference, ruckig's error state then, the line's
+        position then or None on a parabola, |rotation vector|), nothing changed yet."""
+        s_ = self._tau + self.dt - self._tauF  # time on the frame of the new state
+        e3 = e, de, _ = self._traj.at_time(s_)
         if status is TrajectoryStatus.WORKING and s_ >= self._traj.duration:
             status = TrajectoryStatus.FINISHED
         pos = np.array(e)
         twist = np.array(de)
+        pF = None
         if self._parabola:
             aF = self._aF
             pos += self._xF + self._vF * s_ + (0.5 * s_ * s_) * aF
             twist += self._vF + aF * s_
         else:
-            self._pF += self._vFdt  # the line's position, one tick on (cheaper than x + v s)
-            pos += self._pF
+            pF = self._pF + self._vFdt  # the line's position, one tick on (cheaper than x + v s)
+            pos += pF
             twist += self._vF
         r = pos[3:]
-        self._r_norm = math.hypot(r[0], r[1], r[2])
         R = self._R_ref.dot(pin.exp3(r))  # .dot: cheaper than @ on 3 x 3
         twist[3:] = R.dot(pin.Jexp3(r).dot(twist[3:]))  # rotation-vector rate -> base-frame angular velocity
-        return Reference(pos[:3], R, twist, status, ct)
+        return Reference(pos[:3], R, twist, status, self._plan_time), e3, pF, math.hypot(r[0], r[1], r[2])

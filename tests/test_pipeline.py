@@ -388,8 +388,8 @@ def test_the_supervisor_makes_only_the_transitions_of_its_table():
 
 def test_a_late_frame_is_planned_in_the_slack_and_the_tick_plans_nothing():
     """The live loop prepares each tick in the period's slack (flush_target(deadline)): a late phone frame's
-    prediction is planned there, never inside the tick, and the commands are the same as a tick that
-    applies the rule itself (what a recording replays)."""
+    prediction is planned there, never inside the tick, the tick's reference is sampled there too, and
+    the commands are the same as a tick that does both itself (what a recording replays)."""
     from teledex_rt.link.synth import bundled_trace
     from teledex_rt.link.trace import read_trace
 
@@ -398,12 +398,16 @@ def test_a_late_frame_is_planned_in_the_slack_and_the_tick_plans_nothing():
 
     def run(prepare: bool):
         p = Pipeline(cfg)
-        plans_in_tick, inside = [0], [False]
-        plan, tick = p.trajectory.set_target, p.tick
+        plans_in_tick, samples_in_tick, inside = [0], [0], [False]
+        plan, sample, tick = p.trajectory.set_target, p.trajectory._sample, p.tick
 
         def counted(*a, **k):
             plans_in_tick[0] += inside[0]
             return plan(*a, **k)
+
+        def sampled(*a, **k):
+            samples_in_tick[0] += inside[0]
+            return sample(*a, **k)
 
         def ticking(t):
             inside[0] = True
@@ -412,7 +416,7 @@ def test_a_late_frame_is_planned_in_the_slack_and_the_tick_plans_nothing():
             finally:
                 inside[0] = False
 
-        p.trajectory.set_target = counted
+        p.trajectory.set_target, p.trajectory._sample = counted, sampled
         out, i, k = [], 0, 0
         while (t := items[0].t + k * p.dt) <= items[-1].t + 0.5:
             j = i
@@ -424,10 +428,12 @@ def test_a_late_frame_is_planned_in_the_slack_and_the_tick_plans_nothing():
                 p.flush_target(t)
             out.append(ticking(t).q.copy())
             k += 1
-        return np.array(out), plans_in_tick[0]
+        return np.array(out), plans_in_tick[0], samples_in_tick[0]
 
-    q_prepared, in_tick_prepared = run(True)
-    q_plain, in_tick_plain = run(False)
+    q_prepared, in_tick_prepared, sampled_prepared = run(True)
+    q_plain, in_tick_plain, sampled_plain = run(False)
     assert in_tick_plain > 0  # the bundled stream has late frames: without the slack, the tick plans them
     assert in_tick_prepared == 0
+    # every tracking tick samples its reference; prepared, only those after a re-base (rotation past 1 rad) do
+    assert sampled_plain > 3000 and sampled_prepared <= 0.01 * sampled_plain, (sampled_prepared, sampled_plain)
     assert np.array_equal(q_prepared, q_plain)

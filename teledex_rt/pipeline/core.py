@@ -232,8 +232,11 @@ class Pipeline:
 
         With ``t``, the time [s] of the coming tick: also apply the missed-frame rule for that tick now
         (no frame for 1.5 of the app's frame periods: the filter's prediction to ``t`` becomes the
-        target), so the tick itself plans nothing. The loops call this in the period's slack; a tick
-        not prepared so applies the rule itself, with the same result.
+        target), and sample the trajectory's reference for it (:meth:`CartesianTrajectory.prepare`:
+        it depends on the plan only, not on the robot's state), so the tick itself plans and samples
+        nothing: from the deadline to the command, only the state's work (the IK) is left. The wall-clock
+        loop calls this in the period's slack; a tick not prepared so does both itself, with the same
+        result.
         """
         pending, self._pending = self._pending, None
         if pending is not None and self.status == Status.TRACKING:
@@ -241,6 +244,9 @@ class Pipeline:
         if t is not None:
             self._predict_missed(t)
             self._prepared = True
+            last = self._last_accept_t
+            if self.status == Status.TRACKING and last is not None and t - last <= self.sup.stale_after:
+                self.trajectory.prepare()  # the tick at t tracks (it holds only on stale): its reference
 
     def _predict_missed(self, t: float) -> None:
         """The missed-frame rule at t [s]: while tracking and not yet stale, a frame later than 1.5 of the
