@@ -66,6 +66,25 @@ def test_a_target_moving_within_the_limits_is_followed_with_no_lag():
     np.testing.assert_allclose(ref.twist[:3], v, atol=1e-9)
 
 
+def test_a_prepared_reference_is_the_one_step_would_sample_and_a_new_target_drops_it():
+    """prepare() (the live loop's slack) gives exactly step()'s reference; a target set after it is
+    planned from the state before the prepared step (no period skipped) and followed at once."""
+    _, a = _traj()
+    _, b = _traj()
+    v = np.array([0.2, -0.1, 0.05])
+    for k in range(300):
+        if k % 8 == 0:
+            for tr in (a, b):
+                tr.set_target(v * k * DT + (0.01 if k == 96 else 0.0), np.eye(3), v, np.zeros(3))
+        b.prepare()
+        if k % 50 == 7:  # a new target between the slack's prepare and the tick
+            for tr in (a, b):
+                tr.set_target(v * k * DT, np.eye(3), v, np.zeros(3))
+        ra, rb = a.step(), b.step()
+        assert np.array_equal(ra.position, rb.position) and np.array_equal(ra.rotation, rb.rotation)
+        assert np.array_equal(ra.twist, rb.twist) and ra.status == rb.status
+
+
 def test_a_target_faster_than_the_limits_saturates_and_catches_up_without_overshoot():
     spec, tr = _traj()
     v = np.array([3.0 * spec.max_velocity, 0.0, 0.0])  # the hand, three times faster than allowed
