@@ -179,8 +179,8 @@ def test_a_restarted_server_is_a_new_phone_even_when_its_connect_is_lost():
     pipe = Pipeline(ControllerConfig.load("xarm7"))
     status = []
 
-    def run(feed):  # the pipeline over what arrived, ticking at each sample (as the loop would, coarser)
-        for x in feed.drain():
+    def run(items):  # the pipeline over what arrived, ticking at each sample (as the loop would, coarser)
+        for x in items:
             pipe.feed(x)
             if isinstance(x, Sample):
                 status.append((x.conn, pipe.tick(x.t).status.value))
@@ -196,29 +196,28 @@ def test_a_restarted_server_is_a_new_phone_even_when_its_connect_is_lost():
         old.event(l1.now(), "connect", "10.0.0.9:5000")
         _play(old, l1, 12, button=False)
         _play(old, l1, 30, button=True)
-        time.sleep(0.2)
-        run(feed)
-        assert status[-1] == (1, "tracking")
-        # the old server dies mid-stream; the new one's phone connects within the grace: that event is lost
+        # the old server dies mid-stream; the new one's phone connects at once, within the grace: that
+        # event is dropped
         new.event(l2.now(), "connect", "10.0.0.7:6000")
-        time.sleep(0.6)
+        time.sleep(0.2)
+        run(feed.drain())
+        assert status[-1] == (1, "tracking")
+        assert any("second server" in k for k in feed.drops.snapshot())
+        time.sleep(0.5)  # the grace is over
         _play(new, l2, 30, button=True)  # its first frames come with the button held
         time.sleep(0.2)
         items = feed.drain()
         kinds = [(type(x).__name__, getattr(x, "kind", None), x.conn) for x in items]
         assert kinds[:3] == [("LinkEvent", "disconnect", 1), ("LinkEvent", "connect", 2), ("Sample", None, 2)]
         assert items[1].peer == "10.0.0.7:6000"
-        for x in items:
-            feed.feed._put(x)
         n = len(status)
-        run(feed)
+        run(items)
         assert status[n:] and "tracking" not in {st for _, st in status[n:]}
         _play(new, l2, 12, button=False)
         _play(new, l2, 30, button=True)
         time.sleep(0.2)
-        run(feed)
+        run(feed.drain())
         assert status[-1] == (2, "tracking")
-        assert any("second server" in k for k in feed.drops.snapshot())
         feed.close()
         old.close()
         new.close()
