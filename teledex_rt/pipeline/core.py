@@ -244,9 +244,13 @@ class Pipeline:
         if t is not None:
             self._predict_missed(t)
             self._prepared = True
-            last = self._last_accept_t
-            if self.status == Status.TRACKING and last is not None and t - last <= self.sup.stale_after:
+            if self.status == Status.TRACKING and not self._stale(t):
                 self.trajectory.prepare()  # the tick at t tracks (it holds only on stale): its reference
+
+    def _stale(self, t: float) -> bool:
+        """The stream is stale at t [s]: no accepted sample yet, or none for ``stale_after``."""
+        last = self._last_accept_t
+        return last is None or t - last > self.sup.stale_after
 
     def _predict_missed(self, t: float) -> None:
         """The missed-frame rule at t [s]: while tracking and not yet stale, a frame later than 1.5 of the
@@ -254,8 +258,7 @@ class Pipeline:
         interpolates between targets; re-planning every tick would only cost time)."""
         if self.status != Status.TRACKING:
             return
-        last = self._last_accept_t
-        if (last is not None and t - last <= self.sup.stale_after and self._last_sample_t is not None
+        if (not self._stale(t) and self._last_sample_t is not None
                 and t - self._last_sample_t > 1.5 * FRAME_PERIOD and t - self._last_predict_t >= FRAME_PERIOD):
             self._last_predict_t = t
             est = self.filter.predict(t)
@@ -335,7 +338,7 @@ class Pipeline:
             return
         if self._jump_until is not None and t < self._jump_until:
             return
-        if self._last_accept_t is None or t - self._last_accept_t > self.sup.stale_after:
+        if self._stale(t):
             return
         self._jump_until = None
         self._engage(t)
@@ -345,8 +348,7 @@ class Pipeline:
         t0 = time.perf_counter()
         prepared, self._prepared = self._prepared, False
         if self.status == Status.TRACKING:
-            last = self._last_accept_t
-            if last is None or t - last > self.sup.stale_after:
+            if self._stale(t):
                 self._hold(Reason.STALE)
             elif not prepared:  # no flush_target(t) in the slack: the missed-frame rule here
                 self._predict_missed(t)
