@@ -9,7 +9,7 @@ robot (``controllers/xarm7.toml``, ``controllers/panda.toml``; models from examp
    the mapping (``Mapping.target``, once per sample), the coming tick's reference
    (``CartesianTrajectory.prepare``, per tick, in the slack), and per tick ``Tick.timings``: trajectory
    (the prepared reference taken), ik (QP build + solve + FK of the command), qp (the solve alone: the
-   free minimum, or proxsuite where a constraint binds) and total.
+   certified minimum: the cost's own minimum or the KKT point of the binding rows, else proxsuite) and total.
 2. The same end-effector reference (position, rotation and feedforward twist the IK got on each
    tracking tick, recorded from the pipeline) fed, segment by segment from the same start
    configuration, to three differential-IK steps at the same dt:
@@ -252,7 +252,7 @@ class OursIK:
         self.model = KinematicModel(cfg.model, cfg.limits)
         self.ik = DiffIK(self.model, cfg, dt)
         self.settings = {
-            "solver": "proxsuite dense (warm start, eps_abs 1e-9)",
+            "solver": "certified minimum, else proxsuite dense (warm start, eps_abs 1e-9)",
             "position_weight": cfg.ik.position_weight, "orientation_weight": cfg.ik.orientation_weight,
             "posture_weight": cfg.ik.posture_weight, "posture_gain_per_s": cfg.ik.posture_gain,
             "gain_per_s": self.ik.frame_task.gain, "feedforward": True, "damping": self.ik.damping,
@@ -456,12 +456,13 @@ def breakdown(cfg: ControllerConfig, segments: list[Segment], dt: float) -> dict
     ik, model = ours.ik, ours.model
     parts = {"kinematics at q (cached from the previous tick's FK)": [],
              "QP assembly (log3 + one compiled call: 2 tasks, 4 limits)": [],
-             "QP solve (the free minimum; where a row binds, proxsuite update + solve + checks)": [],
+             "QP solve (the certified minimum; where none certifies, proxsuite update + solve + polish)": [],
              "clip + integrate (compiled)": [],
              "FK + Jacobian of the command (KinematicModel.fk)": [],
              "  of which pinocchio computeFrameJacobian (C++ call)": [], "quaternion of the command": []}
     keys = list(parts)
     iters: list[int] = []
+    free0, active0 = ik.free_solves, ik.active_set_solves
     gc.collect()
     for seg in segments:
         ours.start(seg.q0, seg.dq0)
@@ -473,10 +474,10 @@ def breakdown(cfg: ControllerConfig, segments: list[Segment], dt: float) -> dict
             t1 = time.perf_counter()
             ik._assemble(conf, True)
             t2 = time.perf_counter()
-            n_free = ik.free_solves
+            n_prox = ik.solves
             x = ik._solve()
             t3 = time.perf_counter()
-            if ik.free_solves == n_free:  # proxsuite solved it
+            if ik.solves > n_prox:  # proxsuite solved it
                 iters.append(int(ik._qp.results.info.iter))
             if x is None:
                 x = np.zeros(model.n)
@@ -498,7 +499,7 @@ def breakdown(cfg: ControllerConfig, segments: list[Segment], dt: float) -> dict
     n = len(parts[keys[0]])
     return ({k: stats_us(v) for k, v in parts.items()},
             {"median": float(np.median(it)), "p99": float(np.percentile(it, 99)), "max": int(it.max()),
-             "solves": len(iters), "qps": n})
+             "solves": len(iters), "qps": n, "free": ik.free_solves - free0, "active_set": ik.active_set_solves - active0})
 
 
 def profile_ours(cfg: ControllerConfig, segments: list[Segment], dt: float, top: int = 25) -> str:
@@ -639,7 +640,7 @@ def markdown(results: list[dict], machine: dict, args) -> str:
               "prepare": "the coming tick's reference: sampling the plan (per tick, in the live loop's slack)",
               "trajectory": "trajectory in the tick (the prepared reference; one not prepared is sampled here)",
               "ik": "ik (QP build + solve + FK, per tick)",
-              "qp": "qp (IKResult.solve_time: the free minimum, else proxsuite update + solve + checks)",
+              "qp": "qp (IKResult.solve_time: the certified minimum, else proxsuite update + solve + polish)",
               "total": "total tick",
               "total_plan_in_tick": "  of which: ticks that planned a missed frame's prediction themselves",
               "total_after_samples": "  of which: ticks right after new samples (filter and plan just ran, in the slack)",
@@ -665,7 +666,7 @@ def markdown(results: list[dict], machine: dict, args) -> str:
             st = row["settings"]
             is_ours = row["ik"].startswith("ours")
             gain = f"{st['gain_per_s']:g}/s + ff" if is_ours else f"{st['frame_task_gain']:g}"
-            solver = "free minimum, else proxsuite (warm)" if is_ours else row["solver"]
+            solver = "certified minimum, else proxsuite (warm)" if is_ours else row["solver"]
             pe, re_, nx = row["pos_err_mm"], row["rot_err_mrad"], row["next_ref_pos_err_mm"]
             L.append(f"| {r['robot']} | {row['ik']} | {solver} | {gain} | {row['step_us']['n']} | {fmt(row['step_us'])} "
                      f"| {row['median_ratio']:.2f} | {row['p99_ratio']:.2f} | {pe['median']:.3f} / {pe['max']:.3f} "
@@ -689,9 +690,12 @@ def markdown(results: list[dict], machine: dict, args) -> str:
     for r in results:
         if "proxsuite_iterations" in r:
             it = r["proxsuite_iterations"]
-            L.append(f"- {r['robot']}: QPs solved by their free minimum (no constraint binds) "
-                     f"{100 * (1 - it['solves'] / max(it['qps'], 1)):.1f} %; proxsuite solved {it['solves']} of "
-                     f"{it['qps']}, iterations per solve median / p99 / max {it['median']:g} / {it['p99']:g} / {it['max']}")
+            qps = max(it["qps"], 1)
+            L.append(f"- {r['robot']}: of {it['qps']} QPs, solved by their free minimum (no constraint binds) "
+                     f"{100 * it.get('free', 0) / qps:.1f} %, on the binding rows guessed and certified "
+                     f"{100 * it.get('active_set', 0) / qps:.1f} %, by proxsuite {it['solves']} "
+                     f"({100 * it['solves'] / qps:.2f} %), iterations per solve median / p99 / max "
+                     f"{it['median']:g} / {it['p99']:g} / {it['max']}")
     for r in results:
         rp = r["replay"]
         L.append(f"- {r['robot']}: {rp['samples']} samples, {rp['ticks']} ticks ({rp['tracking_ticks']} tracking in "

@@ -101,33 +101,96 @@ def test_qp_matches_the_qpsolvers_reference_and_respects_every_limit(robot):
     assert compared >= 20
 
 
-@pytest.mark.parametrize("name", ["xarm7", "panda"])  # (the 5-joint so100 cannot hold its orientation: rows bind)
-def test_a_qp_no_constraint_binds_is_solved_by_its_minimum_and_one_that_binds_by_proxsuite(name):
-    """Near targets (the usual tick: the hand a little away from the EE): the cost's minimum, exact, is
-    taken without proxsuite; far targets (the acceleration bounds bind): proxsuite solves. Both equal the
-    daqp reference."""
+@pytest.mark.parametrize("name", ROBOTS)
+def test_a_qp_is_solved_exactly_by_its_certificate_or_by_proxsuite(name):
+    """Near targets (the usual tick: the hand a little away from the EE): the cost's own minimum, taken
+    without proxsuite; far targets held for some ticks (acceleration bounds bind, tick after tick): the
+    KKT point of the rows that bind, certified, most without proxsuite. Every certified
+    answer equals the daqp reference to rounding and satisfies every row; proxsuite's to its tolerance."""
     cfg = ControllerConfig.load(name)
     model = KinematicModel(cfg.model, cfg.limits)
     dt = 1 / 500
     ik = DiffIK(model, cfg, dt)
     rng = np.random.default_rng(5)
-    for reach, path in ((1e-4, "free_solves"), (0.5, "solves")):
-        before = (ik.free_solves, ik.solves)
-        for _ in range(15):
-            q = np.clip(model.home + rng.uniform(-1e-3, 1e-3, model.n), model.lower, model.upper)  # at rest
+    for reach, ticks, path in ((1e-4, 1, "free_solves"), (0.5, 6, "active_set_solves")):
+        before = {k: getattr(ik, k) for k in ("free_solves", "active_set_solves", "solves")}
+        for _ in range(12):
+            q = np.clip(model.home + rng.uniform(-1e-3, 1e-3, model.n), model.lower, model.upper)
+            dq = np.zeros(model.n)
             p, R = model.fk(q)
             ik.frame_task.set_target(p + rng.uniform(-reach, reach, 3), R)
-            prob = ik.problem(ik.configuration(q, np.zeros(model.n)))
-            n_free = ik.free_solves
-            res = ik.step(q, np.zeros(model.n))
-            ref = prob.solve_reference("daqp")
-            assert res.status == IKStatus.OK and ref is not None
-            free = ik.free_solves > n_free
-            np.testing.assert_allclose(res.dq, np.clip(ref, prob.lb, prob.ub), atol=1e-9 if free else 1e-5)
-            if free:  # taken as the minimum: exact, and it satisfies every row
-                assert (prob.C @ res.dq <= prob.u + 1e-12).all() and (prob.C @ res.dq >= prob.l - 1e-12).all()
-        done = {"free_solves": ik.free_solves - before[0], "solves": ik.solves - before[1]}
-        assert done[path] >= 12, (reach, done)
+            for _ in range(ticks):
+                prob = ik.problem(ik.configuration(q, dq))
+                counts = (ik.free_solves, ik.active_set_solves)
+                res = ik.step(q, dq)
+                ref = prob.solve_reference("daqp")
+                assert res.status == IKStatus.OK and ref is not None
+                certified = (ik.free_solves, ik.active_set_solves) != counts
+                np.testing.assert_allclose(res.dq, np.clip(ref, prob.lb, prob.ub), atol=1e-9 if certified else 1e-5)
+                if certified:  # exact: every row holds (to rounding)
+                    assert (prob.C @ res.dq <= prob.u + 1e-12).all() and (prob.C @ res.dq >= prob.l - 1e-12).all()
+                q, dq = res.q, res.dq
+        done = {k: getattr(ik, k) - v for k, v in before.items()}
+        if ticks == 1 and name == "so100":  # 5 joints cannot hold the orientation: rows bind even here
+            path = "active_set_solves"
+        assert done[path] >= (10 if ticks == 1 else 40), (reach, done)
+        if ticks > 1:  # proxsuite for a few: the first tick of a target, where the binding rows change
+            assert done["active_set_solves"] >= 3 * done["solves"], done
+
+
+def _random_qp(rng, n, rows):
+    """A strictly convex QP in the kernel's buffer: H = A A^T + damping, rows of C random, a box of
+    bounds around 0 tight enough that several rows bind (some one-sided)."""
+    from teledex_rt.ik import kernel as ik_kernel
+
+    out, H, g, C, lu = ik_kernel.pack_outputs(n, rows)
+    A = rng.normal(size=(n, n))
+    H[:] = A @ A.T + 1e-3 * np.eye(n)
+    g[:] = rng.normal(size=n) * 3
+    C[:] = rng.normal(size=(rows, n))
+    lu[0] = -rng.uniform(0.05, 1.0, rows)
+    lu[1] = rng.uniform(0.05, 1.0, rows)
+    lu[0, rng.random(rows) < 0.2] = -ik_kernel.BIG
+    return out, H, g, C, lu
+
+
+def test_the_certificate_never_takes_a_wrong_guess_and_polish_makes_an_answer_exact():
+    """Random strictly convex QPs and random guesses of their binding rows: whatever the guess, an
+    answer certified_minimum gives is the QP's solution (daqp's, to 1e-8) and satisfies every row;
+    each of its three ways is taken on some QPs; polish turns a solution known to 1e-6 into the exact one."""
+    from teledex_rt.ik import kernel as ik_kernel
+    from teledex_rt.ik.solver import QPProblem
+
+    rng = np.random.default_rng(11)
+    ways = {}
+    for trial in range(400):
+        n = int(rng.integers(2, 8))
+        rows = int(rng.integers(1, 2 * n + 1))
+        out, H, g, C, lu = _random_qp(rng, n, rows)
+        l = np.where(lu[0] <= -ik_kernel.BIG, -np.inf, lu[0])
+        ref = QPProblem(H.copy(), g.copy(), C.copy(), l, lu[1].copy(), np.full(n, -np.inf), np.full(n, np.inf)
+                        ).solve_reference("daqp")
+        if ref is None:
+            continue
+        Cr = C @ ref
+        truth = np.where(Cr >= lu[1] - 1e-9, 1, np.where(Cr <= lu[0] + 1e-9, -1, 0)).astype(np.int8)
+        guesses = [truth, np.zeros(rows, np.int8), rng.integers(-1, 2, rows).astype(np.int8),
+                   np.where(rng.random(rows) < 0.5, truth, -truth).astype(np.int8)]
+        for guess in guesses:
+            active, x = guess.copy(), np.full(n, np.nan)
+            how = ik_kernel.certified_minimum(out, active, x)
+            ways[how] = ways.get(how, 0) + 1
+            if how == ik_kernel.CERT_NONE:
+                assert np.isnan(x).all()  # untouched
+                continue
+            np.testing.assert_allclose(x, ref, atol=1e-8, rtol=0)
+            assert (C @ x <= lu[1] + 1e-12).all() and (C @ x >= lu[0] - 1e-12).all()
+        near, active, x = ref + rng.uniform(-1e-6, 1e-6, n), np.zeros(rows, np.int8), np.empty(n)
+        assert ik_kernel.polish(out, near, active, x)
+        np.testing.assert_allclose(x, ref, atol=1e-9, rtol=0)
+        assert (active == truth).all()
+    for how in (ik_kernel.CERT_FREE, ik_kernel.CERT_LAST_SET, ik_kernel.CERT_SUBSET, ik_kernel.CERT_NONE):
+        assert ways.get(how, 0) >= 20, ways
 
 
 @pytest.mark.parametrize("name", ["xarm7", "panda"])
@@ -345,7 +408,7 @@ def test_the_control_path_never_compiles_and_takes_any_float_input():
             assert res.status == IKStatus.OK
             q, dq = res.q, res.dq
     assert len(ik_kernel.assemble.signatures) == 1 and len(ik_kernel.integrate.signatures) == 1
-    assert len(ik_kernel.free_minimum.signatures) == 1
+    assert len(ik_kernel.certified_minimum.signatures) == 1 and len(ik_kernel.polish.signatures) == 1
 
 
 def test_task_objectives_are_the_least_squares_of_error_and_jacobian(robot):

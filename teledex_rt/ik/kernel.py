@@ -106,7 +106,17 @@ _OUT1 = types.Array(_f8, 1, "C")
 #                         J     p     rot_err jlog  q     dq    dv_lo dv_hi tracking       frame   posture const   out
 _ASSEMBLE = types.void(_IN2, _IN1, _IN1, _IN2, _IN1, _IN1, _IN1, _IN1, types.boolean, _TERMS, _TERMS, _TERMS, _OUT1)
 _INTEGRATE = types.boolean(_IN1, _IN1, _IN1, _IN1, _f8, _TERMS, _OUT1, _OUT1)
-_FREE = types.boolean(_OUT1, _OUT1)
+_ACTIVE = types.Array(types.int8, 1, "C")
+_CERTIFIED = types.int64(_OUT1, _ACTIVE, _OUT1)
+_POLISH = types.boolean(_OUT1, _IN1, _ACTIVE, _OUT1)
+
+#: certified_minimum's answers: how the QP was solved, or NONE (the QP solver decides)
+CERT_NONE, CERT_FREE, CERT_LAST_SET, CERT_SUBSET = -1, 0, 1, 2
+#: certified_minimum tries the subsets of at most this many candidate rows (else the QP solver decides)
+GUESS_ROWS = 4
+#: polish: a row of the solver's answer within this of a bound [the row's units: m/s, rad/s; relative
+#: to 1 + |bound|] is taken as held there (proxsuite's answers can stand 5e-5 off a binding row)
+POLISH_TOL = 1e-4
 
 
 @_compiled(_ASSEMBLE)
@@ -233,43 +243,6 @@ def assemble(J, p, rot_err, jlog, q, dq, dv_lo, dv_hi, tracking, frame, posture,
             C[3 + h, j] = -(ws[3 + h, 0] * J[0, j] + ws[3 + h, 1] * J[1, j] + ws[3 + h, 2] * J[2, j])
 
 
-@_compiled(_FREE)
-def free_minimum(out, x):  # pragma: no cover - compiled
-    """The QP's solution when no constraint binds: the minimum of its cost alone, x = -H^-1 g (numpy's
-    solve), if it satisfies every row l <= C x <= u exactly. A strictly convex QP (H >= damping > 0)
-    whose unconstrained minimum is feasible has that minimum as its solution (the KKT conditions
-    with all multipliers zero), so no iteration is needed.
-
-    Args:
-        out: :func:`pack_outputs` buffer of H, g, C, lu, as :func:`assemble` (and any task or limit
-            added after it) left it. x: (n,) written with the solution when there is one.
-
-    Returns False (x untouched) when a row would be violated, H is singular or the solve is not
-    finite: the QP solver decides.
-    """
-    n = x.shape[0]
-    rows = (out.shape[0] - n * n - n) // (n + 2)
-    h0, g0, c0, lu0, size = _output_layout(n, rows)
-    H = out[h0:g0].reshape((n, n))
-    C = out[c0:lu0].reshape((rows, n))
-    lu = out[lu0:size].reshape((2, rows))
-    try:
-        xs = np.linalg.solve(H, -out[g0:c0])
-    except Exception:  # noqa: BLE001 - singular to machine precision: never raise in the control path
-        return False
-    for i in range(n):
-        if not math.isfinite(xs[i]):
-            return False
-    for r in range(rows):
-        c = 0.0
-        for j in range(n):
-            c += C[r, j] * xs[j]
-        if not (lu[0, r] <= c <= lu[1, r]):
-            return False
-    x[:] = xs
-    return True
-
-
 @_compiled(_INTEGRATE)
 def integrate(x, lb, ub, q, dt, const, q_out, dq_out):  # pragma: no cover - compiled
     """x clipped to [lb, ub], q_out = q + x dt within the position limits of ``const``
@@ -289,3 +262,178 @@ def integrate(x, lb, ub, q, dt, const, q_out, dq_out):  # pragma: no cover - com
         q_out[i] = qn
         dq_out[i] = (qn - q[i]) * inv_dt
     return True
+
+
+@_compiled()
+def _on_active_set(out, active, x, wrong, n, rows):  # pragma: no cover - compiled
+    """The KKT point of the QP with the rows of ``active`` held at their bound (+1 upper, -1 lower) as
+    equalities; True (written to x) when it is the QP's solution: every multiplier of the right sign
+    (>= 0 on an upper bound, <= 0 on a lower one) and every other row satisfied exactly. ``wrong``
+    (int8, rows) is set to the held rows whose multiplier has the wrong sign (the rows that should
+    not be held), 0 elsewhere."""
+    h0, g0, c0, lu0, size = _output_layout(n, rows)
+    H = out[h0:g0].reshape((n, n))
+    C = out[c0:lu0].reshape((rows, n))
+    lu = out[lu0:size].reshape((2, rows))
+    wrong[:] = 0
+    m = 0
+    for r in range(rows):
+        if active[r] != 0:
+            m += 1
+    if m > n:  # more equalities than unknowns: no point (a dependent set at best)
+        return False
+    A = np.zeros((n + m, n + m))
+    b = np.empty(n + m)
+    A[:n, :n] = H
+    for i in range(n):
+        b[i] = -out[g0 + i]
+    k = n
+    for r in range(rows):
+        if active[r] != 0:
+            for j in range(n):
+                A[k, j] = C[r, j]
+                A[j, k] = C[r, j]
+            b[k] = lu[1, r] if active[r] > 0 else lu[0, r]
+            k += 1
+    try:
+        s = np.linalg.solve(A, b)
+    except Exception:  # noqa: BLE001 - a dependent set of rows: never raise in the control path
+        return False
+    for i in range(n + m):
+        if not math.isfinite(s[i]):
+            return False
+    ok = True
+    k = n
+    for r in range(rows):
+        if active[r] != 0:
+            nu = s[k]
+            k += 1
+            if (active[r] > 0 and not nu >= 0.0) or (active[r] < 0 and not nu <= 0.0):
+                wrong[r] = 1
+                ok = False
+        else:
+            c = 0.0
+            for j in range(n):
+                c += C[r, j] * s[j]
+            if not (lu[0, r] <= c <= lu[1, r]):
+                ok = False
+    if ok:
+        for i in range(n):
+            x[i] = s[i]
+    return ok
+
+
+@_compiled(_CERTIFIED)
+def certified_minimum(out, active, x):  # pragma: no cover - compiled
+    """The QP's solution where a certificate of it is cheap: the strictly convex QP (H >= damping > 0)
+    has one solution, and a point that meets its KKT conditions is it. Tried in order:
+
+    1. the cost's own minimum, x = -H^-1 g (numpy's solve), if it satisfies every row l <= C x <= u
+       exactly (no constraint binds: all multipliers zero; most ticks);
+    2. the point with the rows of ``active`` held at their bounds (the rows the last constrained QP
+       held: a joint at its limit, the EE on a wall, tick after tick), if its multipliers have the
+       right signs (>= 0 on an upper bound, <= 0 on a lower one) and every other row holds exactly;
+    3. the same on each subset of the rows the free minimum violates or ``active`` holds, largest
+       first, where there are at most GUESS_ROWS of them (at most 2^GUESS_ROWS - 1 solves of a few
+       unknowns each; a row that binds is nearly always one of these).
+
+    Args:
+        out: :func:`pack_outputs` buffer of H, g, C, lu, as :func:`assemble` (and any task or limit
+            added after it) left it. active: int8 (rows,), +1 / -1 a row held at its upper / lower
+            bound, 0 free: the guess of 2, replaced by the set of 3 when one of those holds.
+            x: (n,) written with the solution when there is one.
+
+    Returns CERT_FREE, CERT_LAST_SET, CERT_SUBSET, or CERT_NONE (x untouched): then the QP solver
+    decides (and :func:`polish` makes its answer exact). A wrong guess is never taken: it only costs
+    its solve (about a microsecond).
+    """
+    n = x.shape[0]
+    rows = (out.shape[0] - n * n - n) // (n + 2)
+    h0, g0, c0, lu0, size = _output_layout(n, rows)
+    H = out[h0:g0].reshape((n, n))
+    C = out[c0:lu0].reshape((rows, n))
+    lu = out[lu0:size].reshape((2, rows))
+    try:
+        xs = np.linalg.solve(H, -out[g0:c0])
+    except Exception:  # noqa: BLE001 - singular to machine precision: never raise in the control path
+        return CERT_NONE
+    for i in range(n):
+        if not math.isfinite(xs[i]):
+            return CERT_NONE
+    sign = np.zeros(rows, np.int8)  # the rows violated (their side), else the ones active holds
+    feasible = True
+    for r in range(rows):
+        c = 0.0
+        for j in range(n):
+            c += C[r, j] * xs[j]
+        if c > lu[1, r]:
+            sign[r] = 1
+            feasible = False
+        elif c < lu[0, r]:
+            sign[r] = -1
+            feasible = False
+    if feasible:
+        x[:] = xs
+        return CERT_FREE
+    wrong = np.empty(rows, np.int8)
+    held = False
+    for r in range(rows):
+        if active[r] != 0:
+            held = True
+    if held and _on_active_set(out, active, x, wrong, n, rows):
+        return CERT_LAST_SET
+    cand = np.empty(GUESS_ROWS, np.int64)
+    m = 0
+    for r in range(rows):
+        if sign[r] == 0:
+            sign[r] = active[r]
+        if sign[r] != 0:
+            if m == GUESS_ROWS:
+                return CERT_NONE
+            cand[m] = r
+            m += 1
+    guess = np.empty(rows, np.int8)
+    for size_ in range(m, 0, -1):
+        for mask in range(1, 1 << m):
+            bits = 0
+            for i in range(m):
+                bits += (mask >> i) & 1
+            if bits != size_:
+                continue
+            guess[:] = 0
+            for i in range(m):
+                if (mask >> i) & 1:
+                    guess[cand[i]] = sign[cand[i]]
+            same = True
+            for r in range(rows):
+                if guess[r] != active[r]:
+                    same = False
+            if not same and _on_active_set(out, guess, x, wrong, n, rows):
+                active[:] = guess
+                return CERT_SUBSET
+    return CERT_NONE
+
+
+@_compiled(_POLISH)
+def polish(out, x0, active, x):  # pragma: no cover - compiled
+    """An iterative solver's answer x0 made exact where its binding rows can be told: ``active`` (int8,
+    rows) := the rows x0 holds at a bound within POLISH_TOL (+1 upper, -1 lower, 0 free), and x := the
+    KKT point on them if it is the QP's solution (as in :func:`certified_minimum`; OSQP's "polish"
+    step is the same idea). Returns whether it is; ``active`` is the next QP's first guess either way."""
+    n = x.shape[0]
+    rows = active.shape[0]
+    h0, g0, c0, lu0, size = _output_layout(n, rows)
+    C = out[c0:lu0].reshape((rows, n))
+    lu = out[lu0:size].reshape((2, rows))
+    for r in range(rows):
+        c = 0.0
+        for j in range(n):
+            c += C[r, j] * x0[j]
+        if c >= lu[1, r] - POLISH_TOL * (1.0 + abs(lu[1, r])):
+            active[r] = 1
+        elif c <= lu[0, r] + POLISH_TOL * (1.0 + abs(lu[0, r])):
+            active[r] = -1
+        else:
+            active[r] = 0
+    wrong = np.empty(rows, np.int8)
+    return _on_active_set(out, active, x, wrong, n, rows)

@@ -1,7 +1,9 @@
 """The IK's QP and its solver: :class:`DiffIK` composes the tasks and limits into one QP a tick (compiled
-assembly, :mod:`teledex_rt.ik.kernel`), solved by proxsuite wherever a constraint binds (where none does,
-the cost's own minimum is the solution: :func:`~teledex_rt.ik.kernel.free_minimum`); :class:`QPProblem` is
-the same QP as numbers, with a qpsolvers reference solve."""
+assembly, :mod:`teledex_rt.ik.kernel`), solved by proxsuite wherever no cheap certificate of the solution
+holds (where no constraint binds, the cost's own minimum is the solution; where the rows the last
+constrained QP held at a bound are held again, the KKT point on them is:
+:func:`~teledex_rt.ik.kernel.certified_minimum`); :class:`QPProblem` is the same QP as numbers, with a
+qpsolvers reference solve."""
 
 from __future__ import annotations
 
@@ -135,11 +137,13 @@ class DiffIK:
         self._tasks: tuple[Task, ...] = (self.frame_task, self.posture_task)
         self._limits: tuple[Limit, ...] = (*self.box_limits, self.workspace)
         self._compose()
-        self._x_free = np.empty(n)  #: the free minimum's solution (see _solve)
+        self._x_cert = np.empty(n)  #: a certified solution (see _solve)
         self.failures = 0
         self.soft_solves = 0
         self.solves = 0  #: QPs given to proxsuite (the hard one)
         self.free_solves = 0  #: QPs whose unconstrained minimum was feasible: solved without proxsuite
+        self.active_set_solves = 0  #: QPs solved on a guessed set of binding rows, certified: without proxsuite
+        self.polished = 0  #: proxsuite's answers made exact on the rows they held (see kernel.polish)
 
     def _pack_constants(self) -> None:
         m = self.model
@@ -191,6 +195,8 @@ class DiffIK:
         s.verbose = False
         self._initialized = False
         self._dq_prev: np.ndarray | None = None  #: the dq of the previous step (its acceleration: the jerk limit)
+        #: the rows the last constrained QP held at a bound (+1 upper, -1 lower): the next one's first guess
+        self._active = np.zeros(self.workspace.rows + self.model.n, np.int8)
 
     def configuration(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None = None) -> Configuration:
         return Configuration(q, dq, self.model.kinematics(q), ddq)
@@ -370,14 +376,25 @@ class DiffIK:
     PROX_RHO = 1e-9  #: proxsuite's primal proximal parameter for the hard QP (see reset)
 
     def _solve(self) -> np.ndarray | None:
-        """Solve the assembled QP: where no constraint binds, the cost's minimum (exact, no iteration: most
-        ticks, the arm bench counts them); else proxsuite, hard workspace, else soft (joint limits always
-        hard). proxsuite's warm start is its own last solution, however many ticks ago."""
-        if ik_kernel.free_minimum(self._out, self._x_free):
+        """Solve the assembled QP: where a certificate holds, its certified solution (exact, no iteration:
+        the cost's minimum where no constraint binds, most ticks; the KKT point on the rows the last
+        constrained QP held, where the same joint limit or wall binds again; the arm bench counts both);
+        else proxsuite, hard workspace, else soft (joint limits always hard). proxsuite's warm start is
+        its own last solution, however many ticks ago; its answer is polished to the exact KKT point of the rows it
+        holds where that certifies, and those rows are the next guess."""
+        how = ik_kernel.certified_minimum(self._out, self._active, self._x_cert)
+        if how == ik_kernel.CERT_FREE:
             self.free_solves += 1
-            return self._x_free
+            return self._x_cert
+        if how != ik_kernel.CERT_NONE:
+            self.active_set_solves += 1
+            return self._x_cert
         x = self._solve_hard()
-        if x is None:
+        if x is not None:
+            if ik_kernel.polish(self._out, x, self._active, self._x_cert):
+                self.polished += 1
+                return self._x_cert
+        else:
             l = np.where(self._l <= -ik_kernel.BIG, -np.inf, self._l)
             x = self._solve_soft(QPProblem(self._H, self._g, self._C_ws, l, self._u, self._lb, self._ub))
             if x is not None:
