@@ -34,6 +34,33 @@ log = logging.getLogger(__name__)
 RAW_KEEP = 4096  #: characters of a non-JSON frame kept in a trace
 
 
+def frame_line(t: float, text: str | bytes, message: object) -> dict:
+    """The trace line of one received frame at t [s] (``message``: its decoded JSON or None): the one
+    definition, used by :class:`TraceWriter`, the recorder's session log and the Zenoh publisher."""
+    if isinstance(text, (bytes, bytearray, memoryview)):
+        return {"t": t, "binary": len(text)}
+    if message is not None:
+        try:
+            json.dumps(message, allow_nan=False)
+            return {"t": t, "msg": message}
+        except (ValueError, RecursionError):  # holds inf (e.g. 1e400), or nests too deep: keep the text
+            pass
+    return {"t": t, "raw": text[:RAW_KEEP], "truncated": len(text) > RAW_KEEP}
+
+
+def event_line(t: float, kind: str, peer: str, code: int | None = None) -> dict:
+    """The trace line of a connect / disconnect at t [s] (``code``: the close code, disconnects only)."""
+    obj: dict = {"t": t, "event": kind, "peer": peer}
+    if code is not None:
+        obj["code"] = code
+    return obj
+
+
+def line_text(obj: dict) -> str:
+    """A trace line's JSON text (compact, strict: no NaN)."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False)
+
+
 class TraceWriter:
     """Writes trace lines; each line is flushed, so a killed process loses at most one.
 
@@ -50,7 +77,7 @@ class TraceWriter:
         self.lines = 0
 
     def _write(self, obj: dict) -> None:
-        line = json.dumps(obj, separators=(",", ":"), allow_nan=False)
+        line = line_text(obj)
         with self._lock:
             if self._f is None:
                 return
@@ -59,26 +86,14 @@ class TraceWriter:
 
     def frame(self, t: float, text: str | bytes, message: object) -> None:
         """Record one received frame; ``message`` is its decoded JSON or None."""
-        if isinstance(text, (bytes, bytearray, memoryview)):
-            self._write({"t": t, "binary": len(text)})
-            return
-        if message is not None:
-            try:
-                self._write({"t": t, "msg": message})
-                return
-            except (ValueError, RecursionError):  # holds inf (e.g. 1e400), or nests too deep: keep the text
-                pass
-        self._write({"t": t, "raw": text[:RAW_KEEP], "truncated": len(text) > RAW_KEEP})
+        self._write(frame_line(t, text, message))
 
     def skipped(self, t: float, reason: str) -> None:
         """Record a frame the link dropped unread (``reason``: ``over_rate``)."""
         self._write({"t": t, "skipped": reason})
 
     def event(self, t: float, kind: str, peer: str, code: int | None = None) -> None:
-        obj: dict = {"t": t, "event": kind, "peer": peer}
-        if code is not None:
-            obj["code"] = code
-        self._write(obj)
+        self._write(event_line(t, kind, peer, code))
 
     def close(self) -> None:
         with self._lock:
@@ -134,41 +149,48 @@ class TraceReader:
 
     def __iter__(self) -> Iterator[Sample | LinkEvent]:
         self.drops = DropCounter(log_interval=float("inf"))
-        try:
-            with open(self.path, encoding="utf-8") as f:
-                lines = f.readlines()
-        except UnicodeDecodeError:
-            raise TraceError(f"{self.path} is not a trace: not UTF-8 text (a trace is JSON lines from "
-                             "`teledex-rt serve --capture`)") from None
-        except OSError as exc:
-            raise TraceError(f"cannot read trace {self.path}: {exc.strerror}") from None
-        t_prev = -math.inf
-        valid = 0
-        objs: list[dict] = []
-        for i, line in enumerate(lines, 1):
-            if not line.strip():
-                continue
-            try:
-                obj = decode_json(line, MAX_NESTING + 1)  # a frame's object, one level into the line
-                if not isinstance(obj, dict) or not isinstance(obj.get("t"), (int, float)):
-                    raise ValueError("not a trace event (an object with a numeric 't')")
-                valid += 1
-            except ValueError as exc:
-                if valid == 0:
-                    raise TraceError(f"{self.path} is not a trace: line {i} is not a trace line ({exc}); a trace is "
-                                     "JSON lines from `teledex-rt serve --capture`") from None
-                if i == len(lines) and not line.endswith("\n"):
-                    log.warning("%s: ignoring a truncated last line %d", self.path, i)
-                    break
-                raise TraceError(f"{self.path}:{i}: {exc}") from None
-            obj["t"] = t_prev = checked_time(self.path, i, obj["t"], t_prev)
-            if not any(k in obj for k in ("event", "msg", "raw", "binary", "skipped")):
-                raise TraceError(f"{self.path}:{i}: a trace line needs one of msg, raw, binary, skipped, event")
-            objs.append(obj)
-        for item in line_items(objs, self.limits, self.drops):
+        for item in line_items(read_trace_objects(self.path), self.limits, self.drops):
             if item is None or (isinstance(item, LinkEvent) and not self.events):
                 continue
             yield item
+
+
+def read_trace_objects(path: str | os.PathLike) -> list[dict]:
+    """Every line of a trace file, decoded and checked: the one reading of the file, for
+    :class:`TraceReader` and the recorder's ``--from-trace``. Each line is an object with a time ``t``
+    (:func:`checked_time`) and one of msg, raw, binary, skipped, event; a cut-off last line (a killed
+    writer) is ignored with a warning; anything else raises TraceError naming the file and the line."""
+    path = os.fspath(path)
+    try:
+        with open(path, encoding="utf-8") as f:
+            lines = f.readlines()
+    except UnicodeDecodeError:
+        raise TraceError(f"{path} is not a trace: not UTF-8 text (a trace is JSON lines from "
+                         "`teledex-rt serve --capture`)") from None
+    except OSError as exc:
+        raise TraceError(f"cannot read trace {path}: {exc.strerror}") from None
+    t_prev = -math.inf
+    objs: list[dict] = []
+    for i, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            obj = decode_json(line, MAX_NESTING + 1)  # a frame's object, one level into the line
+            if not isinstance(obj, dict) or not isinstance(obj.get("t"), (int, float)):
+                raise ValueError("not a trace event (an object with a numeric 't')")
+        except ValueError as exc:
+            if not objs:
+                raise TraceError(f"{path} is not a trace: line {i} is not a trace line ({exc}); a trace is "
+                                 "JSON lines from `teledex-rt serve --capture`") from None
+            if i == len(lines) and not line.endswith("\n"):
+                log.warning("%s: ignoring a truncated last line %d", path, i)
+                break
+            raise TraceError(f"{path}:{i}: {exc}") from None
+        obj["t"] = t_prev = checked_time(path, i, obj["t"], t_prev)
+        if not any(k in obj for k in ("event", "msg", "raw", "binary", "skipped")):
+            raise TraceError(f"{path}:{i}: a trace line needs one of msg, raw, binary, skipped, event")
+        objs.append(obj)
+    return objs
 
 
 class LineReader:

@@ -94,7 +94,7 @@ class ZenohPublisher:
     Register with ``link.add_tap(pub)`` before ``link.start()``."""
 
     def __init__(self, session, prefix: str, link):
-        from ..record.session import event_line, frame_line
+        from .trace import event_line, frame_line
 
         self._frame_line, self._event_line = frame_line, event_line
         self.prefix, self.link = prefix.rstrip("/"), link

@@ -16,9 +16,7 @@ frames reached the pipeline before which tick.
 from __future__ import annotations
 
 import collections
-import json
 import logging
-import math
 import os
 import threading
 from dataclasses import dataclass, field
@@ -28,7 +26,7 @@ import numpy as np
 
 from .. import __version__ as _version
 from ..link.server import LinkConfig, LinkServer
-from ..link.trace import RAW_KEEP, TraceWriter, line_items
+from ..link.trace import TraceWriter, event_line, frame_line, line_items, line_text, read_trace_objects
 from ..link.wire import MAX_NESTING, WireLimits, decode_json
 from ..types import LinkEvent, Sample
 from ..loop import LinkFeed
@@ -44,30 +42,6 @@ Line = tuple  # (t [s], trace line JSON text)
 
 
 # ------------------------------------------------------------------------------------------- trace lines
-def frame_line(t: float, text: str | bytes, message: object) -> dict:
-    """The trace line of one received frame (exactly what :class:`TraceWriter` writes)."""
-    if isinstance(text, (bytes, bytearray, memoryview)):
-        return {"t": t, "binary": len(text)}
-    if message is not None:
-        try:
-            json.dumps(message, allow_nan=False)
-            return {"t": t, "msg": message}
-        except (ValueError, RecursionError):  # inf (1e400), or nested too deep: keep the text
-            pass
-    return {"t": t, "raw": text[:RAW_KEEP], "truncated": len(text) > RAW_KEEP}
-
-
-def event_line(t: float, kind: str, peer: str, code: int | None = None) -> dict:
-    obj: dict = {"t": t, "event": kind, "peer": peer}
-    if code is not None:
-        obj["code"] = code
-    return obj
-
-
-def _text(obj: dict) -> str:
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False)
-
-
 def parse_lines(lines: Sequence[Line], limits: WireLimits | None = None) -> list:
     """For each trace line, the pipeline item it gives (a Sample, a LinkEvent) or None (dropped frame).
 
@@ -78,29 +52,9 @@ def parse_lines(lines: Sequence[Line], limits: WireLimits | None = None) -> list
 
 
 def read_trace_lines(path: str | os.PathLike) -> list[Line]:
-    """Every line of a trace file as (t, JSON text) (a cut-off last line is ignored)."""
-    from ..link.trace import checked_time
-
-    out = []
-    with open(path, encoding="utf-8") as f:
-        raw = f.readlines()
-    t_prev = -math.inf
-    for i, line in enumerate(raw, 1):
-        if not line.strip():
-            continue
-        try:
-            obj = decode_json(line, MAX_NESTING + 1)  # a frame's object, one level into the line
-            t = float(obj["t"])
-        except (ValueError, KeyError, TypeError):
-            if i == len(raw) and not line.endswith("\n"):
-                break
-            from ..errors import TraceError
-
-            raise TraceError(f"{path}:{i}: not a trace event") from None
-        t = t_prev = checked_time(os.fspath(path), i, t, t_prev)
-        obj["t"] = t
-        out.append((t, _text(obj)))
-    return out
+    """Every line of a trace file as (t, JSON text) (:func:`~teledex_rt.link.trace.read_trace_objects`:
+    the same checks as ``replay``; a cut-off last line is ignored)."""
+    return [(obj["t"], line_text(obj)) for obj in read_trace_objects(path)]
 
 
 # ------------------------------------------------------------------------------------------- live tap
@@ -136,7 +90,7 @@ class RecordingFeed(LinkFeed):
     def _pend_frame(self, t: float, obj: dict) -> None:
         """A frame's line waits for the next accepted item; past MAX_PENDING_FRAMES the oldest frame
         line goes (events stay)."""
-        self._pending.append((t, _text(obj)))
+        self._pending.append((t, line_text(obj)))
         self._pending_frames += 1
         if self._pending_frames > MAX_PENDING_FRAMES:
             self._prune()
@@ -157,7 +111,7 @@ class RecordingFeed(LinkFeed):
             self._writer.skipped(t, reason)
 
     def event(self, t: float, kind: str, peer: str, code: int | None = None) -> None:
-        self._pending.append((t, _text(event_line(t, kind, peer, code))))
+        self._pending.append((t, line_text(event_line(t, kind, peer, code))))
         if self._writer is not None:
             self._writer.event(t, kind, peer, code)
 
