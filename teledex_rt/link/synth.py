@@ -20,15 +20,6 @@ import numpy as np
 from .phone import app_frame
 
 
-def _rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(v))
-    if th < 1e-12:
-        return np.eye(3)
-    k = v / th
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
-
-
 def bundled_hand() -> np.ndarray:
     """Real MediaPipe world landmarks (N x 21 x 3 [m]) of a human right hand, shipped
     with the package: every other frame (15 fps) of :func:`teledex_rt.data.hand_sequence` ``"world"``."""
@@ -96,6 +87,8 @@ def synthetic_stream(spec: StreamSpec = StreamSpec()) -> list[tuple[float, dict]
     pos = pos + rng.normal(0, spec.noise, size=pos.shape)
     if spec.jump_at is not None:
         pos[t >= spec.jump_at] += np.asarray(spec.jump)
+    import pinocchio as pin  # (here: importing the link loads no kinematics)
+
     hand = bundled_hand() if spec.hand else None
     frames: list[tuple[float, dict]] = []
     lm = wlm = None
@@ -107,7 +100,7 @@ def synthetic_stream(spec: StreamSpec = StreamSpec()) -> list[tuple[float, dict]
             wlm = np.round(hand[k], 6)
             # normalized image coordinates: a plausible projection of the same hand
             lm = np.round(np.column_stack([0.5 + 2.2 * wlm[:, 0], 0.55 + 2.2 * wlm[:, 1], wlm[:, 2] * 0.9]), 6)
-        R = _rotvec_to_matrix(rv[i])
+        R = pin.exp3(rv[i])
         frame = app_frame(
             np.round(R, 7),
             np.round(pos[i], 6),
