@@ -382,7 +382,7 @@ def test_the_supervisor_makes_only_the_transitions_of_its_table():
     assert {Reason.DEADMAN_RELEASED, Reason.TRACKING_JUMP, Reason.STALE} <= holds, seen
     assert any(b == Status.IDLE and r == Reason.DEADMAN_RELEASED for a, b, r in seen)  # at rest after a release
     pipe.reset()
-    with pytest.raises(AssertionError):
+    with pytest.raises(RuntimeError, match="no transition idle -> idle"):
         pipe._go(Status.IDLE, Reason.TRACKING_JUMP)  # IDLE -> IDLE for a jump: not a transition
 
 

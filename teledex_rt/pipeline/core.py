@@ -135,9 +135,12 @@ class Pipeline:
         return True if mode == "always" else (s.toggle if mode == "toggle" else s.button)
 
     def _go(self, status: Status, reason: str, halt: bool = False) -> None:
-        """The one way the supervisor changes state: a transition of :data:`TRANSITIONS`."""
-        assert (halt and HALT in TRANSITIONS.get((self.status, status), ())) or \
-            reason in TRANSITIONS.get((self.status, status), ()), (self.status, status, reason)
+        """The one way the supervisor changes state: a transition of :data:`TRANSITIONS` (any other is a
+        bug of this module: it raises, also under ``python -O``)."""
+        allowed = TRANSITIONS.get((self.status, status), ())
+        if not ((halt and HALT in allowed) or reason in allowed):
+            raise RuntimeError(f"supervisor: no transition {self.status.value} -> {status.value} for {reason!r} "
+                               "in TRANSITIONS")
         self.status, self.reason = status, reason
 
     def _hold(self, reason: str, halt: bool = False) -> None:

@@ -14,12 +14,13 @@ from typing import Callable
 
 import numpy as np
 
-from ..pipeline import Status, Tick
+from ..pipeline import Reason, Status, Tick
 from .settings import HapticSettings, Pulse
 
 log = logging.getLogger(__name__)
 
-HOLD_REASONS = ("stale stream", "tracking jump")  #: hold reasons that buzz (a disconnect cannot reach the phone)
+#: hold reasons that buzz (a disconnect cannot reach the phone)
+HOLD_REASONS = frozenset({Reason.STALE, Reason.TRACKING_JUMP})
 
 
 @dataclass(frozen=True)
