@@ -81,12 +81,14 @@ class Table:
         self.data = data
         self.prefix = prefix
         self.used: set[str] = set()
+        self.tables: set[str] = set()  #: the keys read as sub-tables (named [key] in messages)
 
     def _name(self, key: str) -> str:
         return f"{self.prefix}.{key}" if self.prefix else key
 
     def sub(self, key: str) -> "Table":
         self.used.add(key)
+        self.tables.add(key)
         return Table(self.data.get(key, {}), self._name(key))
 
     def has(self, key: str) -> bool:
@@ -97,9 +99,9 @@ class Table:
         self.used.add(key)
         return check_number(self._name(key), self.data.get(key, default), lo, hi, unit, lo_open)
 
-    def integer(self, key: str, default: int, lo: int, hi: int) -> int:
+    def integer(self, key: str, default: int, lo: int, hi: int, unit: str = "") -> int:
         self.used.add(key)
-        return check_integer(self._name(key), self.data.get(key, default), lo, hi)
+        return check_integer(self._name(key), self.data.get(key, default), lo, hi, unit)
 
     def string(self, key: str, default: str | None, choices: tuple[str, ...] | None = None) -> str:
         self.used.add(key)
@@ -157,8 +159,9 @@ class Table:
         """Raise on keys nobody asked for."""
         extra = sorted(set(self.data) - self.used)
         if extra:
+            known = ", ".join(f"[{k}]" if k in self.tables else k for k in sorted(self.used))
             raise ConfigError(self._name(extra[0]), self.data[extra[0]],
-                              f"a known key of [{self.prefix or 'top level'}]: {', '.join(sorted(self.used))}")
+                              f"a known key of [{self.prefix or 'top level'}]: {known}")
 
 
 def mount_offset(mount: str, base_dir: Path) -> tuple[np.ndarray, np.ndarray]:

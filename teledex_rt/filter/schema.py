@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from ..config import check_integer, check_number, load_toml, number_text
+from ..config import Table, check_integer, check_number, load_toml, number_text
 from ..errors import ConfigError
 from ..paths import resource_dir
 
@@ -137,32 +137,27 @@ class FilterConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> FilterConfig:
-        """A config from the parsed TOML tables (``{"position": {...}, ...}``).
+        """A config from the parsed TOML tables (``{"position": {...}, ...}``), read through
+        :class:`teledex_rt.config.Table` (the one reader of every config file), each key with its field's
+        range and unit.
 
         Raises:
-            ConfigError: an unknown section or key (named, with the valid ones), a
-                section that is not a table, or a value out of its range.
+            ConfigError: an unknown section or key (named, with the known ones), a section that is not
+                a table, or a value out of its range.
         """
-        keys = cls.toml_keys()
-        sections: dict[str, list[str]] = {}
-        for dotted in keys:
-            sec, key = dotted.split(".", 1)
-            sections.setdefault(sec, []).append(key)
+        top = Table(data, "")
+        sections: dict[str, list] = {}
+        for f in fields(cls):
+            sections.setdefault(f.metadata["toml"].split(".", 1)[0], []).append(f)
         kwargs: dict[str, object] = {}
-        for sec, table in data.items():
-            if sec not in sections:
-                raise ConfigError(
-                    str(sec), table, "one of the sections " + ", ".join(f"[{s}]" for s in sections)
-                )
-            if not isinstance(table, dict):
-                raise ConfigError(str(sec), table, f"a table [{sec}] with keys {', '.join(sections[sec])}")
-            for key, value in table.items():
-                dotted = f"{sec}.{key}"
-                if dotted not in keys:
-                    raise ConfigError(
-                        dotted, value, f"an unknown key; valid keys of [{sec}]: {', '.join(sections[sec])}"
-                    )
-                kwargs[keys[dotted]] = value
+        for sec, fs in sections.items():
+            table = top.sub(sec)
+            for f in fs:
+                md, key = f.metadata, f.metadata["toml"].split(".", 1)[1]
+                kwargs[f.name] = (table.integer(key, f.default, *md["range"], md["unit"]) if md["integer"] else
+                                  table.number(key, f.default, *md["range"], md["unit"], md["lo_open"]))
+            table.finish()
+        top.finish()
         return cls(**kwargs)
 
     @classmethod
