@@ -582,6 +582,11 @@ def test_a_new_task_kind_changes_what_step_does_and_equals_its_definition():
     assert len(ik.limits) == 5  # unchanged
     with pytest.raises(ConfigError, match="Task objects"):
         ik.tasks = (*ik.tasks, "not a task")
+    bad = _elbow_task(model.n, 3, 0.0, 5.0, 10.0)
+    bad.weight = np.array([-1.0])
+    with pytest.raises(ConfigError, match=r"DiffIK.tasks\[2\].weight"):
+        ik.tasks = (*ik.tasks, bad)  # a negative weight: refused where it is added
+    assert ik.tasks == original
 
 
 def test_task_weights_and_gains_are_checked_at_construction():

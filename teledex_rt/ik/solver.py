@@ -237,9 +237,11 @@ class DiffIK:
 
     def _compose(self) -> None:
         """What the step assembles, from :attr:`tasks` and :attr:`limits` (at each assignment of either)."""
-        for t in self.tasks:
+        for i, t in enumerate(self.tasks):
             if not isinstance(t, Task):
                 raise ConfigError("DiffIK.tasks", t, "Task objects (compute_qp_objective)")
+            if getattr(t, "weight", None) is not None:  # (the built-in tasks check theirs when set)
+                nonnegative(f"DiffIK.tasks[{i}].weight ({type(t).__name__})", t.weight)
         builtin = (*self.box_limits, self.workspace)
         for lim in builtin:
             if not any(lim is x for x in self.limits):
