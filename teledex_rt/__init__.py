@@ -6,7 +6,7 @@ from .errors import ConfigError, LinkError, PortInUseError, TeledexError, TraceE
 
 __version__ = "0.1.0"
 
-_WHERE = {"MujocoHandler": "handlers", "LinkConfig": "link", "LinkServer": "link", "Sample": "link",
+_WHERE = {"MujocoHandler": "handlers", "LinkConfig": "link", "LinkServer": "link", "Sample": "types",
           "read_trace": "link", "Session": "session"}
 
 

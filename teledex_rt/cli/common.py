@@ -103,6 +103,50 @@ def build_pipeline(args: argparse.Namespace):
     return Pipeline(ControllerConfig.load(args.robot), FilterConfig.load(args.filter), rate=args.rate)
 
 
+def make_robot(args: argparse.Namespace, pipe, host: str | None = None, host_flag: str = "--host"):
+    """The (not connected) robot of ``--driver`` for the pipeline's controller (at ``host``, default ``args.host``)."""
+    if args.driver == "franka":
+        from ..robot.franka import FrankaRobot
+
+        host = args.host if host is None else host
+        if not host:
+            raise ConfigError(host_flag, host, "the robot's address (required with --driver franka)")
+        return FrankaRobot(host, pipe.config.model.joints, pipe.model.lower, pipe.model.upper,
+                           realtime=args.realtime, dry_run=args.dry_run)
+    if args.driver == "so101":
+        from ..robot.feetech import so101_robot
+
+        if not getattr(args, "port_device", ""):
+            raise ConfigError("--port", "", "the servo bus's serial device (required with --driver so101), "
+                                            "e.g. /dev/ttyACM0")
+        return so101_robot(pipe, args.port_device, getattr(args, "calibration", ""), dry_run=args.dry_run)
+    if args.dry_run:
+        raise ConfigError("--dry-run", True, "--driver franka or so101 (a simulated robot has nothing to protect)")
+    from ..sim import sim_robot
+
+    return sim_robot(pipe.config, pipe.dt, connect=False)
+
+
+def check_start(pipe, robot):
+    """The measured joints [rad] (an array), if the controller may start there; else
+    :class:`ConfigError`/RobotError."""
+    import numpy as np
+
+    from ..robot.base import RobotError
+
+    st = robot.read_state()
+    if st.q.shape != (pipe.model.n,):
+        raise RobotError(f"the robot reports {st.q.size} joints; the controller {pipe.config.name} has "
+                         f"{pipe.model.n}: wrong controller file for this robot")
+    ee = pipe.model.kinematics(st.q).position
+    ws = pipe.config.workspace
+    if np.any(ee < ws.min) or np.any(ee > ws.max):
+        raise RobotError(f"the robot's EE is at {np.round(ee, 3).tolist()} m, outside the workspace "
+                         f"[{np.round(ws.min, 3).tolist()}, {np.round(ws.max, 3).tolist()}] of {pipe.config.name}: "
+                         "move the robot inside (guiding mode) or widen [workspace]")
+    return np.array(st.q)
+
+
 def pairing_line(host: str, port: int, no_qr: bool) -> str:
     """How the phone connects: the QR code and address (or the address alone with ``--no-qr``)."""
     from ..link.net import pairing_address

@@ -55,7 +55,7 @@ def _build(args: argparse.Namespace, live: bool = False, name: str = "", shared=
     if args.driver == "sim":
         robot = sim_robot(pipe.config, pipe.dt)
     else:  # a real arm: checked against the controller at connect; the pipeline starts where it is
-        from ..cli.run import check_start, make_robot
+        from ..cli.common import check_start, make_robot
 
         if settings.cameras.names:
             raise ConfigError("cameras.names", list(settings.cameras.names),
@@ -201,18 +201,11 @@ def _recording_tick(rec, feed, robot, loop):
     return on_tick
 
 
-def _record_robots(args: argparse.Namespace, sources: list[str], robots: list[str], script) -> int:
-    """Several robots recorded into one file: each follows its own ``serve --zenoh PREFIX`` with its own
-    pipeline and MuJoCo robot on its own thread; the episodes share one numbering and carry the robot's
-    name (``robot_name``, ``mask/<name>``)."""
-    import threading
-    import time
-
-    from ..cli.common import source_prefix, zenoh_session
-    from ..link.zbus import ZenohFeed
-    from ..loop import ControlLoop
+def _stations_args(args: argparse.Namespace, sources: list[str], robots: list[str]):
+    """The Zenoh prefixes, controller names and robot names of a recording of several robots, checked
+    (one line naming the flag on a mismatch)."""
+    from ..cli.common import source_prefix
     from .episodes import check_robot_name
-    from .session import Recorder, RecordingFeed
 
     prefixes = []
     for src in sources:
@@ -239,12 +232,22 @@ def _record_robots(args: argparse.Namespace, sources: list[str], robots: list[st
                               "sim when recording several robots in one process (a real arm: record it where it is)")):
         if value:
             raise ConfigError(flag, value, why)
+    return prefixes, robots, names
 
-    zsession = zenoh_session(args)
+
+def _build_stations(args: argparse.Namespace, stations_args, zsession, script):
+    """One station per robot (pipeline, MuJoCo robot, Zenoh feed, recorder, control loop) in one shared
+    file; on any failure, everything built so far is closed again. Returns (stations, the file)."""
+    import time
+
+    from ..link.zbus import ZenohFeed
+    from ..loop import ControlLoop
+    from .session import Recorder, RecordingFeed
+
     stations: list[dict] = []
     demo = None
     try:
-        for src, prefix, robot_name, name in zip(sources, prefixes, robots, names):
+        for src, prefix, robot_name, name in stations_args:
             a = argparse.Namespace(**vars(args))
             a.robot, a.source = robot_name, src
             pipe, settings, robot, cameras, ch = _build(a, live=True, name=name, shared=demo)
@@ -270,7 +273,20 @@ def _record_robots(args: argparse.Namespace, sources: list[str], robots: list[st
             demo.close()
         zsession.close()
         raise
+    return stations, demo
 
+
+def _record_robots(args: argparse.Namespace, sources: list[str], robots: list[str], script) -> int:
+    """Several robots recorded into one file: each follows its own ``serve --zenoh PREFIX`` with its own
+    pipeline and MuJoCo robot on its own thread; the episodes share one numbering and carry the robot's
+    name (``robot_name``, ``mask/<name>``)."""
+    import threading
+
+    from ..cli.common import zenoh_session
+
+    prefixes, robots, names = _stations_args(args, sources, robots)
+    zsession = zenoh_session(args)
+    stations, demo = _build_stations(args, zip(sources, prefixes, robots, names), zsession, script)
     for st in stations:
         _say(f"{st['name']}: {st['pipe'].config.name} following Zenoh {st['prefix']}/phone")
     _say(f"recording {len(stations)} robots to {args.out}; task: {args.task or '-'}; engage: "
