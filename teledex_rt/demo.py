@@ -342,6 +342,25 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
             frame = sim.render(width=640, height=480)
     if movie is not None:
         movie.close()
+    s = _arm_summary(robot, rows, pipe, items, hand_times)
+    s.digest = digest.hexdigest()[:16]
+    ws = cfg.workspace
+    s.files.append(_plot_arm(os.path.join(out_dir, "demo_arm.png"), rows, robot, s.lag_ms, phone, ws))
+    if frame is not None:
+        from PIL import Image
+
+        path = os.path.join(out_dir, "demo_arm_scene.png")
+        Image.fromarray(frame).save(path)
+        s.files.append(path)
+    sim.disconnect()
+    return s
+
+
+def _arm_summary(robot: str, rows: list, pipe, items: list, hand_times: list[float]) -> ArmDemoSummary:
+    """The demo's figures from its ticks' rows (see run_arm_demo) and the pipeline's counters."""
+    from .hand.retarget import RetargetStatus
+    from .pipeline import Status
+
     s = ArmDemoSummary(robot=robot, ticks=len(rows), rate=pipe.rate)
     dt = pipe.dt
     for st in Status:
@@ -356,11 +375,10 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
     m = pipe.model
     s.joint_margin_rad = float(min((q - m.lower).min(), (m.upper - q).min()))
     ee = np.array([r[1] for r in rows])
-    ws = cfg.workspace
+    ws = pipe.config.workspace
     s.workspace_margin_mm = float(min((ee - ws.min).min(), (ws.max - ee).min()) * 1e3)
     tt = np.array([r[6] for r in rows]) * 1e6
     s.tick_us = (float(np.median(tt)), float(np.percentile(tt, 99)))
-    s.digest = digest.hexdigest()[:16]
     s.lag_ms = _added_lag_ms(rows, items)
     if pipe.hand is not None:
         hq = np.array([r[7] for r in rows])
@@ -374,14 +392,6 @@ def run_arm_demo(out_dir: str = "demo-out", robot: str = "xarm7", render: bool =
             "retarget_us": (float(np.median(hand_times) * 1e6), float(np.percentile(hand_times, 99) * 1e6))
             if hand_times else (0.0, 0.0),
         }
-    s.files.append(_plot_arm(os.path.join(out_dir, "demo_arm.png"), rows, robot, s.lag_ms, phone, ws))
-    if frame is not None:
-        from PIL import Image
-
-        path = os.path.join(out_dir, "demo_arm_scene.png")
-        Image.fromarray(frame).save(path)
-        s.files.append(path)
-    sim.disconnect()
     return s
 
 

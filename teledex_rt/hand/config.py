@@ -156,129 +156,154 @@ class HandConfig:
 
     @staticmethod
     def from_dict(data: dict, path: str | os.PathLike = "<dict>") -> "HandConfig":
-        """Validate an already-parsed hand file (``path`` anchors relative model paths)."""
+        """Validate an already-parsed hand file (``path`` anchors relative model paths): one reader per
+        section, each through :class:`~teledex_rt.config.Table` (unknown keys refused per section)."""
         path = Path(path)
         top = Table(data, "")
         name = top.string("name", path.stem)
-
-        t = top.sub("model")
-        joints = t.strings("joints", None)
-        if not joints or len(set(joints)) != len(joints):
-            raise ConfigError("model.joints", list(joints), "a non-empty list of distinct joint names")
-        n = len(joints)
-        locked_t = t.sub("locked")
-        locked = {k: locked_t.number(k, None, -100.0, 100.0, "rad or m") for k in list(locked_t.data)}
-        mimic_t = t.sub("mimic")
-        mimic = []
-        for jn in list(mimic_t.data):
-            m = mimic_t.sub(jn)
-            mimic.append(MimicSpec(jn, m.string("source", None), m.number("multiplier", 1.0, -100.0, 100.0),
-                                   m.number("offset", 0.0, -100.0, 100.0, "rad or m")))
-            m.finish()
-        model = HandModelSpec(
-            source=check_model_path("model.source", t.data.get("source")),
-            base_dir=str(path.parent),
-            base_frame=t.string("base_frame", ""),
-            joints=joints,
-            home=t.vector("home", None, n, -100.0, 100.0, "rad"),
-            locked=locked,
-            mimic=tuple(mimic),
-            urdf_mimic=t.boolean("urdf_mimic", True),
-        )
-        t.used.add("source")
-        t.finish()
-
-        frames_t = top.sub("frames")
-        frames = []
-        for fn in list(frames_t.data):
-            f = frames_t.sub(fn)
-            frames.append(FrameSpec(fn, f.string("parent", None), f.vector("xyz", [0.0, 0.0, 0.0], 3, -2.0, 2.0, "m"),
-                                    rpy_matrix(f.vector("rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad"))))
-            f.finish()
-
-        t = top.sub("input")
-        inp = InputSpec(
-            handedness=t.string("handedness", "right", ("right", "left")),
-            frame=t.string("frame", "world", ("world", "wrist")),
-            rate=t.number("rate", 30.0, 1.0, 1000.0, "Hz"),
-            wrist_rotation=rpy_matrix(t.vector("wrist_rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad")),
-        )
-        t.finish()
-
-        top.used.add("vectors")
-        raw = data.get("vectors")
-        if not isinstance(raw, list) or not raw or not all(isinstance(v, dict) for v in raw):
-            raise ConfigError("vectors", raw, "a non-empty array of tables [[vectors]] with origin, task, human, weight")
-        vectors = []
-        for i, v in enumerate(raw):
-            vt = Table(v, f"vectors[{i}]")
-            human = _landmark_pair(vt, "human")
-            vectors.append(VectorSpec(vt.string("origin", None), vt.string("task", None), human,
-                                      vt.number("weight", 1.0, 0.0, 1e6, "1/m^2")))
-            vt.finish()
-        if not any(v.weight > 0 for v in vectors):
-            raise ConfigError("vectors[].weight", [v.weight for v in vectors], "at least one positive weight")
-
-        t = top.sub("retarget")
-        solver = SolverSpec(
-            scaling=t.number("scaling", 1.0, 0.1, 10.0),
-            iterations=t.integer("iterations", 4, 1, 50),
-            command_iterations=t.integer("command_iterations", 1, 0, 50),
-            regularization=t.number("regularization", 1e-3, 0.0, 1e3, "m^2/rad^2"),
-            damping=t.number("damping", 1e-6, 1e-12, 1.0, "m^2/rad^2"),
-            tolerance=t.number("tolerance", 1e-4, 0.0, 1.0, "rad"),
-            trust_radius=t.number("trust_radius", 1.0, 1e-3, 10.0, "rad"),
-            seeds=t.integer("seeds", 256, 0, 100_000),
-            restart_above=t.number("restart_above", 0.01, 0.0, 1.0, "m"),
-            qp_solver=t.string("qp_solver", "daqp", ("daqp", "proxsuite")),
-            qp_max_iter=t.integer("qp_max_iter", 100, 1, 10000),
-        )
-        t.finish()
-
-        t = top.sub("pinch")
-        enabled = t.boolean("enabled", False)
-        fingers = t.strings("fingers", [])
-        human_fingers = _landmarks(t, "human_fingers", [])
-        if len(fingers) != len(human_fingers):
-            raise ConfigError("pinch.human_fingers", list(human_fingers),
-                              f"one MediaPipe index per pinch.fingers entry ({len(fingers)})")
-        close_below = t.number("close_below", 0.025, 0.0, 0.2, "m")
-        open_above = t.number("open_above", 0.035, 0.0, 0.3, "m")
-        if open_above < close_below:
-            raise ConfigError("pinch.open_above", open_above, f">= pinch.close_below = {close_below} m (hysteresis)")
-        pinch = PinchSpec(
-            enabled=enabled,
-            thumb=t.string("thumb", "" if not enabled else None),
-            human_thumb=t.integer("human_thumb", 4, 0, 20),
-            fingers=fingers,
-            human_fingers=human_fingers,
-            close_below=close_below,
-            open_above=open_above,
-            distance=t.number("distance", 0.0, 0.0, 0.2, "m"),
-            weight=t.number("weight", 10.0, 0.0, 1e6, "1/m^2"),
-        )
-        if enabled and not fingers:
-            raise ConfigError("pinch.fingers", [], "at least one finger tip link when pinch.enabled = true")
-        t.finish()
-
-        t = top.sub("limits")
-        limits = HandLimitSpec(
-            lower=t.vector("lower", None, n, -100.0, 100.0, "rad"),
-            upper=t.vector("upper", None, n, -100.0, 100.0, "rad"),
-            margin=t.number("margin", 0.0, 0.0, 0.5, "rad"),
-            velocity=t.vector("velocity", None, n, 1e-3, 1000.0, "rad/s"),
-            max_dt=t.number("max_dt", 0.1, 1e-3, 10.0, "s"),
-        )
-        t.finish()
-
-        t = top.sub("lost")
-        lost = LostSpec(
-            hold=t.number("hold", 0.5, 0.0, 3600.0, "s"),
-            open_velocity=t.number("open_velocity", 0.5, 0.0, 100.0, "rad/s"),
-        )
-        t.finish()
+        model = _model_section(top.sub("model"), path)
+        frames = _frames_section(top.sub("frames"))
+        inp = _input_section(top.sub("input"))
+        vectors = _vectors_section(top, data.get("vectors"))
+        solver = _retarget_section(top.sub("retarget"))
+        pinch = _pinch_section(top.sub("pinch"))
+        limits = _limits_section(top.sub("limits"), len(model.joints))
+        lost = _lost_section(top.sub("lost"))
         top.finish()
-        return HandConfig(name, str(path), model, tuple(frames), inp, tuple(vectors), solver, pinch, limits, lost)
+        return HandConfig(name, str(path), model, frames, inp, vectors, solver, pinch, limits, lost)
+
+
+def _model_section(t: Table, path: Path) -> HandModelSpec:
+    joints = t.strings("joints", None)
+    if not joints or len(set(joints)) != len(joints):
+        raise ConfigError("model.joints", list(joints), "a non-empty list of distinct joint names")
+    n = len(joints)
+    locked_t = t.sub("locked")
+    locked = {k: locked_t.number(k, None, -100.0, 100.0, "rad or m") for k in list(locked_t.data)}
+    mimic_t = t.sub("mimic")
+    mimic = []
+    for jn in list(mimic_t.data):
+        m = mimic_t.sub(jn)
+        mimic.append(MimicSpec(jn, m.string("source", None), m.number("multiplier", 1.0, -100.0, 100.0),
+                               m.number("offset", 0.0, -100.0, 100.0, "rad or m")))
+        m.finish()
+    model = HandModelSpec(
+        source=check_model_path("model.source", t.data.get("source")),
+        base_dir=str(path.parent),
+        base_frame=t.string("base_frame", ""),
+        joints=joints,
+        home=t.vector("home", None, n, -100.0, 100.0, "rad"),
+        locked=locked,
+        mimic=tuple(mimic),
+        urdf_mimic=t.boolean("urdf_mimic", True),
+    )
+    t.used.add("source")
+    t.finish()
+    return model
+
+
+def _frames_section(frames_t: Table) -> tuple[FrameSpec, ...]:
+    frames = []
+    for fn in list(frames_t.data):
+        f = frames_t.sub(fn)
+        frames.append(FrameSpec(fn, f.string("parent", None), f.vector("xyz", [0.0, 0.0, 0.0], 3, -2.0, 2.0, "m"),
+                                rpy_matrix(f.vector("rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad"))))
+        f.finish()
+    return tuple(frames)
+
+
+def _input_section(t: Table) -> InputSpec:
+    inp = InputSpec(
+        handedness=t.string("handedness", "right", ("right", "left")),
+        frame=t.string("frame", "world", ("world", "wrist")),
+        rate=t.number("rate", 30.0, 1.0, 1000.0, "Hz"),
+        wrist_rotation=rpy_matrix(t.vector("wrist_rpy", [0.0, 0.0, 0.0], 3, -7.0, 7.0, "rad")),
+    )
+    t.finish()
+    return inp
+
+
+def _vectors_section(top: Table, raw) -> tuple[VectorSpec, ...]:
+    top.used.add("vectors")
+    if not isinstance(raw, list) or not raw or not all(isinstance(v, dict) for v in raw):
+        raise ConfigError("vectors", raw, "a non-empty array of tables [[vectors]] with origin, task, human, weight")
+    vectors = []
+    for i, v in enumerate(raw):
+        vt = Table(v, f"vectors[{i}]")
+        human = _landmark_pair(vt, "human")
+        vectors.append(VectorSpec(vt.string("origin", None), vt.string("task", None), human,
+                                  vt.number("weight", 1.0, 0.0, 1e6, "1/m^2")))
+        vt.finish()
+    if not any(v.weight > 0 for v in vectors):
+        raise ConfigError("vectors[].weight", [v.weight for v in vectors], "at least one positive weight")
+    return tuple(vectors)
+
+
+def _retarget_section(t: Table) -> SolverSpec:
+    solver = SolverSpec(
+        scaling=t.number("scaling", 1.0, 0.1, 10.0),
+        iterations=t.integer("iterations", 4, 1, 50),
+        command_iterations=t.integer("command_iterations", 1, 0, 50),
+        regularization=t.number("regularization", 1e-3, 0.0, 1e3, "m^2/rad^2"),
+        damping=t.number("damping", 1e-6, 1e-12, 1.0, "m^2/rad^2"),
+        tolerance=t.number("tolerance", 1e-4, 0.0, 1.0, "rad"),
+        trust_radius=t.number("trust_radius", 1.0, 1e-3, 10.0, "rad"),
+        seeds=t.integer("seeds", 256, 0, 100_000),
+        restart_above=t.number("restart_above", 0.01, 0.0, 1.0, "m"),
+        qp_solver=t.string("qp_solver", "daqp", ("daqp", "proxsuite")),
+        qp_max_iter=t.integer("qp_max_iter", 100, 1, 10000),
+    )
+    t.finish()
+    return solver
+
+
+def _pinch_section(t: Table) -> PinchSpec:
+    enabled = t.boolean("enabled", False)
+    fingers = t.strings("fingers", [])
+    human_fingers = _landmarks(t, "human_fingers", [])
+    if len(fingers) != len(human_fingers):
+        raise ConfigError("pinch.human_fingers", list(human_fingers),
+                          f"one MediaPipe index per pinch.fingers entry ({len(fingers)})")
+    close_below = t.number("close_below", 0.025, 0.0, 0.2, "m")
+    open_above = t.number("open_above", 0.035, 0.0, 0.3, "m")
+    if open_above < close_below:
+        raise ConfigError("pinch.open_above", open_above, f">= pinch.close_below = {close_below} m (hysteresis)")
+    pinch = PinchSpec(
+        enabled=enabled,
+        thumb=t.string("thumb", "" if not enabled else None),
+        human_thumb=t.integer("human_thumb", 4, 0, 20),
+        fingers=fingers,
+        human_fingers=human_fingers,
+        close_below=close_below,
+        open_above=open_above,
+        distance=t.number("distance", 0.0, 0.0, 0.2, "m"),
+        weight=t.number("weight", 10.0, 0.0, 1e6, "1/m^2"),
+    )
+    if enabled and not fingers:
+        raise ConfigError("pinch.fingers", [], "at least one finger tip link when pinch.enabled = true")
+    t.finish()
+    return pinch
+
+
+def _limits_section(t: Table, n: int) -> HandLimitSpec:
+    limits = HandLimitSpec(
+        lower=t.vector("lower", None, n, -100.0, 100.0, "rad"),
+        upper=t.vector("upper", None, n, -100.0, 100.0, "rad"),
+        margin=t.number("margin", 0.0, 0.0, 0.5, "rad"),
+        velocity=t.vector("velocity", None, n, 1e-3, 1000.0, "rad/s"),
+        max_dt=t.number("max_dt", 0.1, 1e-3, 10.0, "s"),
+    )
+    t.finish()
+    return limits
+
+
+def _lost_section(t: Table) -> LostSpec:
+    lost = LostSpec(
+        hold=t.number("hold", 0.5, 0.0, 3600.0, "s"),
+        open_velocity=t.number("open_velocity", 0.5, 0.0, 100.0, "rad/s"),
+    )
+    t.finish()
+    return lost
 
 
 def _landmarks(t: Table, key: str, default) -> tuple[int, ...]:
