@@ -79,6 +79,20 @@ def ee(model: KinematicModel, q) -> np.ndarray:
     return model.kinematics(np.asarray(q, float)).position
 
 
+def timeline(ticks: list[dict], step: float = 0.5) -> str:
+    """Per ``step`` s of the run: ticks, max |dq| commanded and measured, the statuses (a failure's story)."""
+    t = np.array([x["t"] for x in ticks])
+    dq, dqm = np.array([x["dq"] for x in ticks]), np.array([x["dq_measured"] for x in ticks])
+    out = []
+    for s in np.arange(t[0], t[-1] + step, step):
+        m = (t >= s) & (t < s + step)
+        if m.any():
+            sts = sorted({f"{x['status']}:{x['reason']}" for x, k in zip(ticks, m) if k})
+            out.append(f"{s - t[0]:5.1f} s: {int(m.sum()):4d} ticks, |dq| cmd {np.abs(dq[m]).max():.3f} "
+                       f"meas {np.abs(dqm[m]).max():.3f} rad/s {sts}")
+    return "\n".join(out)
+
+
 def test_phone_drives_the_fr3_and_the_measured_joints_stay_inside_its_limits(sim, fr3, tmp_path):
     host, _ = sim
     port = free_port()
@@ -126,8 +140,8 @@ def test_phone_drives_the_fr3_and_the_measured_joints_stay_inside_its_limits(sim
     up = ee(fr3, qm[k_calm]) - ee(fr3, q0)
     np.testing.assert_allclose(up, [0.0, 0.0, 0.05], atol=0.01)
     # ... and rests once the phone is quiet: the last 0.3 s measured still
-    assert np.abs(dqm[-300:]).max() < 0.01
-    assert np.abs(np.array(ticks[-1]["dq"])).max() == 0.0
+    assert np.abs(dqm[-300:]).max() < 0.01, timeline(ticks) + "\n" + err[-3000:]
+    assert np.abs(np.array(ticks[-1]["dq"])).max() == 0.0, timeline(ticks)
     assert calm_end  # the script ran through
 
 
