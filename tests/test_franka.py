@@ -83,13 +83,14 @@ def timeline(ticks: list[dict], step: float = 0.5) -> str:
     """Per ``step`` s of the run: ticks, max |dq| commanded and measured, the statuses (a failure's story)."""
     t = np.array([x["t"] for x in ticks])
     dq, dqm = np.array([x["dq"] for x in ticks]), np.array([x["dq_measured"] for x in ticks])
+    lag = np.abs(np.array([x["q"] for x in ticks]) - np.array([x["q_measured"] for x in ticks]))
     out = []
     for s in np.arange(t[0], t[-1] + step, step):
         m = (t >= s) & (t < s + step)
         if m.any():
             sts = sorted({f"{x['status']}:{x['reason']}" for x, k in zip(ticks, m) if k})
             out.append(f"{s - t[0]:5.1f} s: {int(m.sum()):4d} ticks, |dq| cmd {np.abs(dq[m]).max():.3f} "
-                       f"meas {np.abs(dqm[m]).max():.3f} rad/s {sts}")
+                       f"meas {np.abs(dqm[m]).max():.3f} rad/s, |q - q_measured| {lag[m].max():.3f} rad {sts}")
     return "\n".join(out)
 
 
