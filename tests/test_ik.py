@@ -177,16 +177,20 @@ def test_the_certificate_never_takes_a_wrong_guess_and_polish_makes_an_answer_ex
         guesses = [truth, np.zeros(rows, np.int8), rng.integers(-1, 2, rows).astype(np.int8),
                    np.where(rng.random(rows) < 0.5, truth, -truth).astype(np.int8)]
         for guess in guesses:
-            active, x = guess.copy(), np.full(n, np.nan)
-            how = ik_kernel.certified_minimum(out, active, x)
+            active, x, z = guess.copy(), np.full(n, np.nan), np.full(rows, np.nan)
+            how = ik_kernel.certified_minimum(out, active, x, z)
             ways[how] = ways.get(how, 0) + 1
             if how == ik_kernel.CERT_NONE:
                 assert np.isnan(x).all()  # untouched
                 continue
             np.testing.assert_allclose(x, ref, atol=1e-8, rtol=0)
             assert (C @ x <= lu[1] + 1e-12).all() and (C @ x >= lu[0] - 1e-12).all()
+            # its multipliers: stationarity H x + g + C^T z = 0, z > 0 only on upper bounds, < 0 on lower
+            np.testing.assert_allclose(H @ x + g + C.T @ z, 0.0, atol=1e-8)
+            Cx = C @ x
+            assert ((z <= 0) | (Cx >= lu[1] - 1e-9)).all() and ((z >= 0) | (Cx <= lu[0] + 1e-9)).all()
         near, active, x = ref + rng.uniform(-1e-6, 1e-6, n), np.zeros(rows, np.int8), np.empty(n)
-        assert ik_kernel.polish(out, near, active, x)
+        assert ik_kernel.polish(out, near, active, x, np.empty(rows))
         np.testing.assert_allclose(x, ref, atol=1e-9, rtol=0)
         assert (active == truth).all()
     for how in (ik_kernel.CERT_FREE, ik_kernel.CERT_LAST_SET, ik_kernel.CERT_SUBSET, ik_kernel.CERT_NONE):

@@ -107,8 +107,8 @@ _OUT1 = types.Array(_f8, 1, "C")
 _ASSEMBLE = types.void(_IN2, _IN1, _IN1, _IN2, _IN1, _IN1, _IN1, _IN1, types.boolean, _TERMS, _TERMS, _TERMS, _OUT1)
 _INTEGRATE = types.boolean(_IN1, _IN1, _IN1, _IN1, _f8, _TERMS, _OUT1, _OUT1)
 _ACTIVE = types.Array(types.int8, 1, "C")
-_CERTIFIED = types.int64(_OUT1, _ACTIVE, _OUT1)
-_POLISH = types.boolean(_OUT1, _IN1, _ACTIVE, _OUT1)
+_CERTIFIED = types.int64(_OUT1, _ACTIVE, _OUT1, _OUT1)
+_POLISH = types.boolean(_OUT1, _IN1, _ACTIVE, _OUT1, _OUT1)
 
 #: certified_minimum's answers: how the QP was solved, or NONE (the QP solver decides)
 CERT_NONE, CERT_FREE, CERT_LAST_SET, CERT_SUBSET = -1, 0, 1, 2
@@ -265,9 +265,10 @@ def integrate(x, lb, ub, q, dt, const, q_out, dq_out):  # pragma: no cover - com
 
 
 @_compiled()
-def _on_active_set(out, active, x, wrong, n, rows):  # pragma: no cover - compiled
+def _on_active_set(out, active, x, z, wrong, n, rows):  # pragma: no cover - compiled
     """The KKT point of the QP with the rows of ``active`` held at their bound (+1 upper, -1 lower) as
-    equalities; True (written to x) when it is the QP's solution: every multiplier of the right sign
+    equalities; True (written to x, and the rows' multipliers to z, 0 on the free rows: proxsuite's
+    convention) when it is the QP's solution: every multiplier of the right sign
     (>= 0 on an upper bound, <= 0 on a lower one) and every other row satisfied exactly. ``wrong``
     (int8, rows) is set to the held rows whose multiplier has the wrong sign (the rows that should
     not be held), 0 elsewhere."""
@@ -320,11 +321,18 @@ def _on_active_set(out, active, x, wrong, n, rows):  # pragma: no cover - compil
     if ok:
         for i in range(n):
             x[i] = s[i]
+        k = n
+        for r in range(rows):
+            if active[r] != 0:
+                z[r] = s[k]
+                k += 1
+            else:
+                z[r] = 0.0
     return ok
 
 
 @_compiled(_CERTIFIED)
-def certified_minimum(out, active, x):  # pragma: no cover - compiled
+def certified_minimum(out, active, x, z):  # pragma: no cover - compiled
     """The QP's solution where a certificate of it is cheap: the strictly convex QP (H >= damping > 0)
     has one solution, and a point that meets its KKT conditions is it. Tried in order:
 
@@ -341,7 +349,8 @@ def certified_minimum(out, active, x):  # pragma: no cover - compiled
         out: :func:`pack_outputs` buffer of H, g, C, lu, as :func:`assemble` (and any task or limit
             added after it) left it. active: int8 (rows,), +1 / -1 a row held at its upper / lower
             bound, 0 free: the guess of 2, replaced by the set of 3 when one of those holds.
-            x: (n,) written with the solution when there is one.
+            x: (n,) written with the solution when there is one; z: (rows,) with its multipliers
+            (proxsuite's convention: > 0 on an upper bound, < 0 on a lower one; a warm start for it).
 
     Returns CERT_FREE, CERT_LAST_SET, CERT_SUBSET, or CERT_NONE (x untouched): then the QP solver
     decides (and :func:`polish` makes its answer exact). A wrong guess is never taken: it only costs
@@ -374,13 +383,14 @@ def certified_minimum(out, active, x):  # pragma: no cover - compiled
             feasible = False
     if feasible:
         x[:] = xs
+        z[:] = 0.0
         return CERT_FREE
     wrong = np.empty(rows, np.int8)
     held = False
     for r in range(rows):
         if active[r] != 0:
             held = True
-    if held and _on_active_set(out, active, x, wrong, n, rows):
+    if held and _on_active_set(out, active, x, z, wrong, n, rows):
         return CERT_LAST_SET
     cand = np.empty(GUESS_ROWS, np.int64)
     m = 0
@@ -408,18 +418,19 @@ def certified_minimum(out, active, x):  # pragma: no cover - compiled
             for r in range(rows):
                 if guess[r] != active[r]:
                     same = False
-            if not same and _on_active_set(out, guess, x, wrong, n, rows):
+            if not same and _on_active_set(out, guess, x, z, wrong, n, rows):
                 active[:] = guess
                 return CERT_SUBSET
     return CERT_NONE
 
 
 @_compiled(_POLISH)
-def polish(out, x0, active, x):  # pragma: no cover - compiled
+def polish(out, x0, active, x, z):  # pragma: no cover - compiled
     """An iterative solver's answer x0 made exact where its binding rows can be told: ``active`` (int8,
     rows) := the rows x0 holds at a bound within POLISH_TOL (+1 upper, -1 lower, 0 free), and x := the
-    KKT point on them if it is the QP's solution (as in :func:`certified_minimum`; OSQP's "polish"
-    step is the same idea). Returns whether it is; ``active`` is the next QP's first guess either way."""
+    KKT point on them if it is the QP's solution, z := its multipliers (as in :func:`certified_minimum`;
+    OSQP's "polish" step is the same idea). Returns whether it is; ``active`` is the next QP's first
+    guess either way."""
     n = x.shape[0]
     rows = active.shape[0]
     h0, g0, c0, lu0, size = _output_layout(n, rows)
@@ -436,4 +447,4 @@ def polish(out, x0, active, x):  # pragma: no cover - compiled
         else:
             active[r] = 0
     wrong = np.empty(rows, np.int8)
-    return _on_active_set(out, active, x, wrong, n, rows)
+    return _on_active_set(out, active, x, z, wrong, n, rows)

@@ -137,7 +137,8 @@ class DiffIK:
         self._tasks: tuple[Task, ...] = (self.frame_task, self.posture_task)
         self._limits: tuple[Limit, ...] = (*self.box_limits, self.workspace)
         self._compose()
-        self._x_cert = np.empty(n)  #: a certified solution (see _solve)
+        self._x_cert = np.zeros(n)  #: the last certified solution (see _solve) ...
+        self._z_cert = np.zeros(k + n)  #: ... and its multipliers: proxsuite's warm start after it
         self.failures = 0
         self.soft_solves = 0
         self.solves = 0  #: QPs given to proxsuite (the hard one)
@@ -194,6 +195,7 @@ class DiffIK:
         s.initial_guess = self._proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         s.verbose = False
         self._initialized = False
+        self._warm_from_cert = False  #: the last QP was certified: warm-start proxsuite from its (x, z)
         self._dq_prev: np.ndarray | None = None  #: the dq of the previous step (its acceleration: the jerk limit)
         #: the rows the last constrained QP held at a bound (+1 upper, -1 lower): the next one's first guess
         self._active = np.zeros(self.workspace.rows + self.model.n, np.int8)
@@ -382,19 +384,22 @@ class DiffIK:
         the cost's minimum where no constraint binds, most ticks; the KKT point on the rows the last
         constrained QP held, where the same joint limit or wall binds again; the arm bench counts both);
         else proxsuite, hard workspace, else soft (joint limits always hard). proxsuite's warm start is
-        its own last solution, however many ticks ago; its answer is polished to the exact KKT point of the rows it
+        the last QP's certified solution and multipliers (else its own last answer); its answer is polished to the exact KKT point of the rows it
         holds where that certifies, and those rows are the next guess."""
-        how = ik_kernel.certified_minimum(self._out, self._active, self._x_cert)
-        if how == ik_kernel.CERT_FREE:
-            self.free_solves += 1
-            return self._x_cert
+        how = ik_kernel.certified_minimum(self._out, self._active, self._x_cert, self._z_cert)
         if how != ik_kernel.CERT_NONE:
-            self.active_set_solves += 1
+            self._warm_from_cert = True
+            if how == ik_kernel.CERT_FREE:
+                self.free_solves += 1
+            else:
+                self.active_set_solves += 1
             return self._x_cert
         x = self._solve_hard()
+        self._warm_from_cert = False
         if x is not None:
-            if ik_kernel.polish(self._out, x, self._active, self._x_cert):
+            if ik_kernel.polish(self._out, x, self._active, self._x_cert, self._z_cert):
                 self.polished += 1
+                self._warm_from_cert = True
                 return self._x_cert
         else:
             l = np.where(self._l <= -ik_kernel.BIG, -np.inf, self._l)
@@ -443,7 +448,10 @@ class DiffIK:
                 self._initialized = True
             else:
                 qp.update(H, g, None, None, C, l, u)  # the preconditioner kept (positional: cheaper than by keyword)
-            qp.solve()
+            if self._warm_from_cert:  # the last QP's exact (x, z): fresher than proxsuite's own last answer
+                qp.solve(self._x_cert, None, self._z_cert)
+            else:
+                qp.solve()
         except Exception as exc:  # noqa: BLE001 - never raise in the control path
             log.warning("proxsuite failed: %s", exc)
             self._initialized = False
