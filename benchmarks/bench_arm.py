@@ -5,7 +5,8 @@ on trace time through :class:`teledex_rt.pipeline.Pipeline` (``teledex_rt.loop.r
 robot (``controllers/xarm7.toml``, ``controllers/panda.toml``; models from example-robot-data).
 
 1. Stages of our tick, over the ticks (or samples) while the pipeline is tracking, after a warm-up
-   replay, pooled over several replays: the filter (``PoseFilter.update``, once per phone sample),
+   replay, pooled over several replays (the robots' replays interleaved, one robot after the other in
+   each round, so the machine's noisy stretches fall on every robot alike): the filter (``PoseFilter.update``, once per phone sample),
    the mapping (``Mapping.target``, once per sample), the coming tick's reference
    (``CartesianTrajectory.prepare``, per tick, in the slack), and per tick ``Tick.timings``: trajectory
    (the prepared reference taken), ik (QP build + solve + FK of the command), qp (the solve alone: the
@@ -526,21 +527,35 @@ def available(lib: str) -> bool:
         return False
 
 
-def bench_robot(name: str, items: list, repeats: int, solvers: tuple[str, ...], sweep: bool, do_profile: bool) -> dict:
+def replay_pipelines(names: list[str], items: list, repeats: int) -> dict:
+    """Part 1 for every robot: a warm-up replay each (it also records the reference), then ``repeats``
+    rounds in which every robot is replayed once, in turn, so a stretch of the machine's noise falls on
+    all of them alike. Returns, per robot, the warm-up, the pooled stage times, and whether every
+    replay gave the warm-up's commands bit for bit."""
+    cfgs = {n: ControllerConfig.load(n) for n in names}
+    out = {n: {"warm": replay_pipeline(cfgs[n], items, record=True), "deterministic": True} for n in names}
+    for n in names:
+        out[n]["stage_times"] = {k: [] for k in out[n]["warm"]["times"]}
+    for _ in range(repeats):
+        for n in names:
+            r = replay_pipeline(cfgs[n], items)
+            for k, v in r["times"].items():
+                out[n]["stage_times"][k].extend(v)
+            out[n]["deterministic"] &= bool(np.array_equal(r["final_q"], out[n]["warm"]["final_q"]))
+    return out
+
+
+def bench_robot(name: str, items: list, repeats: int, solvers: tuple[str, ...], sweep: bool, do_profile: bool,
+                replays: dict | None = None) -> dict:
     cfg = ControllerConfig.load(name)
     dt = 1.0 / cfg.rate
     out: dict = {"robot": name, "dt": dt, "notes": []}
 
     # 1. the pipeline: a warm-up replay (also records the reference), then `repeats` timed replays
-    warm = replay_pipeline(cfg, items, record=True)
+    # (``replays``: part 1 done already, interleaved with other robots, by replay_pipelines)
+    part1 = (replays or replay_pipelines([name], items, repeats))[name]
+    warm, stage_times, deterministic = part1["warm"], part1["stage_times"], part1["deterministic"]
     segments = warm["segments"]
-    stage_times = {k: [] for k in warm["times"]}
-    deterministic = True
-    for _ in range(repeats):
-        r = replay_pipeline(cfg, items)
-        for k, v in r["times"].items():
-            stage_times[k].extend(v)
-        deterministic &= bool(np.array_equal(r["final_q"], warm["final_q"]))
     out["stages"] = {k: stats_us(v) for k, v in stage_times.items()}
     out["fixed_workload"] = fixed_workload(out["stages"]["total"]["median"], len(stage_times["total"]))
     c = warm["counters"]
@@ -725,7 +740,9 @@ def run(quick: bool = False) -> dict:
     solvers = ("daqp",) if quick else ("daqp", "proxqp")
     items = list(read_trace(bundled_trace(), events=True))
     robots = ("xarm7", "panda") if quick else ("xarm7", "panda", "so100")
-    results = [bench_robot(name, items, repeats, solvers, sweep=not quick, do_profile=False) for name in robots]
+    replays = replay_pipelines(list(robots), items, repeats)
+    results = [bench_robot(name, items, repeats, solvers, sweep=not quick, do_profile=False, replays=replays)
+               for name in robots]
     machine = machine_info()
     machine["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     machine["wall_s"] = 0.0
@@ -767,9 +784,10 @@ def main() -> None:
             print(f"{lib} not installed: pip install {pkg} (our part runs without it)", flush=True)
     items = list(read_trace(bundled_trace(), events=True))
     t_start = time.perf_counter()
-    results = []
-    for name in [s for s in args.robots.split(",") if s]:
-        results.append(bench_robot(name, items, args.repeats, solvers, sweep=True, do_profile=args.profile))
+    names = [s for s in args.robots.split(",") if s]
+    replays = replay_pipelines(names, items, args.repeats)
+    results = [bench_robot(name, items, args.repeats, solvers, sweep=True, do_profile=args.profile, replays=replays)
+               for name in names]
     machine["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     machine["wall_s"] = time.perf_counter() - t_start
     md = markdown(results, machine, args)
