@@ -354,7 +354,7 @@ def certified_minimum(out, active, x, z):  # pragma: no cover - compiled
 
     Returns CERT_FREE, CERT_LAST_SET, CERT_SUBSET, or CERT_NONE (x untouched): then the QP solver
     decides (and :func:`polish` makes its answer exact). A wrong guess is never taken: it only costs
-    its solve (about a microsecond).
+    its solve (a linear system of n + m unknowns).
     """
     n = x.shape[0]
     rows = (out.shape[0] - n * n - n) // (n + 2)
