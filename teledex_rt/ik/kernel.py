@@ -32,7 +32,14 @@ BIG = 1e20  #: "no bound" for proxsuite, which wants finite bounds
 #
 # The frame task's terms (FrameTask.terms, float64 (FRAME_SIZE,)): target position [m] (3),
 # feedforward twist [m/s, rad/s] (6), weights (6), gain [1/s] (1).
+# Each field ends where the next begins (frame_views).
 FRAME_TARGET, FRAME_FEEDFORWARD, FRAME_WEIGHT, FRAME_GAIN, FRAME_SIZE = 0, 3, 9, 15, 16
+
+
+def frame_views(terms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The frame task's terms (FRAME_SIZE,) as views: target (3,), feedforward (6,), weights (6,), gain (1,)."""
+    return (terms[FRAME_TARGET:FRAME_FEEDFORWARD], terms[FRAME_FEEDFORWARD:FRAME_WEIGHT],
+            terms[FRAME_WEIGHT:FRAME_GAIN], terms[FRAME_GAIN:FRAME_SIZE])
 
 
 def posture_layout(n: int) -> tuple[int, int, int, int]:
@@ -163,8 +170,8 @@ def assemble(J, p, rot_err, jlog, q, dq, dv_lo, dv_hi, tracking, frame, posture,
     l, u = lu[0], lu[1]
     ph, pw, pg, _ = _posture_layout(n)
     home, wp, posture_gain = posture[ph:pw], posture[pw:pg], posture[pg]
-    target_p, ff = frame[FRAME_TARGET:FRAME_TARGET + 3], frame[FRAME_FEEDFORWARD:FRAME_FEEDFORWARD + 6]
-    w6, gain = frame[FRAME_WEIGHT:FRAME_WEIGHT + 6], frame[FRAME_GAIN]
+    target_p, ff = frame[FRAME_TARGET:FRAME_FEEDFORWARD], frame[FRAME_FEEDFORWARD:FRAME_WEIGHT]  # (frame_views)
+    w6, gain = frame[FRAME_WEIGHT:FRAME_GAIN], frame[FRAME_GAIN]
     # ---- cost: frame task (J_t^T W J_t, -J_t^T W e), posture (W, W gain (q - home)), damping I.
     # The frame task's Jacobian J_t is J with the angular rows in log coordinates, jlog J_w: its
     # angular products are J_w^T M J_w with M = jlog^T W_w jlog, and -J_w^T v with v = jlog^T W_w e_w.

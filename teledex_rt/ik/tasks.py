@@ -95,8 +95,8 @@ class FrameTask(Task):
         self._terms = np.zeros(ik_kernel.FRAME_SIZE)
         self.terms = self._terms.view()
         self.terms.flags.writeable = False
-        self._p = self.terms[ik_kernel.FRAME_TARGET:ik_kernel.FRAME_TARGET + 3]
-        self._ff = self.terms[ik_kernel.FRAME_FEEDFORWARD:ik_kernel.FRAME_FEEDFORWARD + 6]
+        self._p, self._ff, self._w, self._g = ik_kernel.frame_views(self.terms)  # read-only views ...
+        self._set_p, self._set_ff, self._set_w, self._set_g = ik_kernel.frame_views(self._terms)  # ... writable
         self.weight = np.array([position_weight] * 3 + [orientation_weight] * 3)
         self.gain = gain
         self.set_target(np.zeros(3), np.eye(3))
@@ -104,16 +104,15 @@ class FrameTask(Task):
     def set_target(self, position: np.ndarray, rotation: np.ndarray, twist: np.ndarray | None = None) -> None:
         """Target pose (base frame: position [m], rotation matrix) and feedforward twist [m/s, rad/s]
         (None: at rest). The position and twist are copied; the rotation is kept as given."""
-        t = self._terms
         if getattr(position, "shape", None) != (3,):
             position = np.asarray(position, dtype=float).reshape(3)
-        t[ik_kernel.FRAME_TARGET:ik_kernel.FRAME_TARGET + 3] = position
+        self._set_p[:] = position
         if twist is None:
-            t[ik_kernel.FRAME_FEEDFORWARD:ik_kernel.FRAME_FEEDFORWARD + 6] = 0.0
+            self._set_ff[:] = 0.0
         else:
             if getattr(twist, "shape", None) != (6,):
                 twist = np.asarray(twist, dtype=float).reshape(6)
-            t[ik_kernel.FRAME_FEEDFORWARD:ik_kernel.FRAME_FEEDFORWARD + 6] = twist
+            self._set_ff[:] = twist
         R = np.asarray(rotation, dtype=float)
         self._R = R if R.shape == (3, 3) else R.reshape(3, 3)
 
@@ -148,21 +147,21 @@ class FrameTask(Task):
     @property
     def weight(self) -> np.ndarray:
         """(6,) weights of the linear and angular rows (read-only: assign a new array to change them)."""
-        return self.terms[ik_kernel.FRAME_WEIGHT:ik_kernel.FRAME_WEIGHT + 6]
+        return self._w
 
     @weight.setter
     def weight(self, value) -> None:
         w = nonnegative("FrameTask.weight", np.array(value, dtype=float).reshape(6))
-        self._terms[ik_kernel.FRAME_WEIGHT:ik_kernel.FRAME_WEIGHT + 6] = w
+        self._set_w[:] = w
 
     @property
     def gain(self) -> float:
         """Feedback gain [1/s]."""
-        return float(self.terms[ik_kernel.FRAME_GAIN])
+        return float(self._g[0])
 
     @gain.setter
     def gain(self, value: float) -> None:
-        self._terms[ik_kernel.FRAME_GAIN] = float(nonnegative("FrameTask.gain", value))
+        self._set_g[0] = float(nonnegative("FrameTask.gain", value))
 
     def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
         J = configuration.ee.jacobian.copy()
