@@ -95,8 +95,6 @@ def cmd_record(args: argparse.Namespace) -> int:
     from ..robot.render import headless_gl
 
     headless_gl()
-    from .session import Recorder
-
     script = _parse_script(args.actions)
     sources, robots = args.source or ["link"], args.robot or ["xarm7"]
     if len(sources) > 1 or args.name:
@@ -105,33 +103,41 @@ def cmd_record(args: argparse.Namespace) -> int:
         raise ConfigError("--robot", " ".join(robots), "one --robot per --source zenoh:PREFIX (several robots are "
                           "recorded from several Zenoh sources), or a single --robot")
     args.source, args.robot = sources[0], robots[0]
-    if args.from_trace:
-        from .session import read_trace_lines, run_offline
+    return _record_from_trace(args, script) if args.from_trace else _record_live(args, script)
 
-        lines = read_trace_lines(args.from_trace)
-        if not lines:
-            raise ConfigError("--from-trace", args.from_trace, "a trace with phone frames (this one is empty)")
-        t0, span = lines[0][0], lines[-1][0] - lines[0][0]
-        for t, a in script:  # relative to the trace's start (a capture starts at the server's uptime)
-            if t > span + args.tail:
-                _say(f"warning: --actions {t:g}:{a} is after the end of the trace ({span:.2f} s + {args.tail:g} s "
-                     "tail): it will not happen")
-        script = [(t + t0, a) for t, a in script]
-        pipe, settings, robot, cameras, demo = _build(args)
-        rec = Recorder(pipe, robot, demo, settings, task=args.task, cameras=cameras, script=script, notify=_say)
-        try:
-            for _ in run_offline(lines, pipe, robot, rec, tail=args.tail):
-                pass
-        finally:
-            summary = rec.finish()
-            robot.disconnect()
-        _say(summary.text() + f" -> {args.out}")
-        return 0 if not summary.error else 1
 
+def _record_from_trace(args: argparse.Namespace, script) -> int:
+    """``record --from-trace``: the trace replayed on trace time through the pipeline and MuJoCo robot,
+    recorded as if live (``--actions`` relative to the trace's start)."""
+    from .session import Recorder, read_trace_lines, run_offline
+
+    lines = read_trace_lines(args.from_trace)
+    if not lines:
+        raise ConfigError("--from-trace", args.from_trace, "a trace with phone frames (this one is empty)")
+    t0, span = lines[0][0], lines[-1][0] - lines[0][0]
+    for t, a in script:  # relative to the trace's start (a capture starts at the server's uptime)
+        if t > span + args.tail:
+            _say(f"warning: --actions {t:g}:{a} is after the end of the trace ({span:.2f} s + {args.tail:g} s "
+                 "tail): it will not happen")
+    script = [(t + t0, a) for t, a in script]
+    pipe, settings, robot, cameras, demo = _build(args)
+    rec = Recorder(pipe, robot, demo, settings, task=args.task, cameras=cameras, script=script, notify=_say)
+    try:
+        for _ in run_offline(lines, pipe, robot, rec, tail=args.tail):
+            pass
+    finally:
+        summary = rec.finish()
+        robot.disconnect()
+    _say(summary.text() + f" -> {args.out}")
+    return 0 if not summary.error else 1
+
+
+def _record_live(args: argparse.Namespace, script) -> int:
+    """``record`` live: this machine's link (or a Zenoh source) -> pipeline -> robot, recorded; Ctrl-C ends."""
     from ..cli.common import PhoneSource, link_config, source_prefix
     from ..loop import ControlLoop
     from .operator import KeyboardInput
-    from .session import RecordingFeed, RecordingLinkServer
+    from .session import Recorder, RecordingFeed, RecordingLinkServer
 
     prefix = source_prefix(args)
     pipe, settings, robot, cameras, demo = _build(args, live=True)

@@ -13,6 +13,7 @@ import json
 import logging
 import os
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -74,19 +75,24 @@ def _maxdiff(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.nan_to_num(d, nan=np.inf).max()) if d.size else 0.0
 
 
-def replay_episode(path: str | os.PathLike, episode: int, video: str | None = None) -> ReplayReport:
-    """Replay ``data/demo_<episode>`` of ``path`` (or ``incomplete/demo_<episode>``) and compare
-    (``video``: also an MP4 of the replayed episode's MuJoCo scene).
+class _EpisodeLog(NamedTuple):
+    """What a replay needs of one episode: its env_args, where it starts in its session (tick) and how
+    long it is (ticks), its recorded columns and statuses, and its session's tick times and phone lines."""
 
-    Raises:
-        RecordingError: no such episode, or its session log is missing.
-    """
-    from ..config import ControllerConfig
-    from ..filter import FilterConfig
-    from ..pipeline import Pipeline
-    from ..sim import sim_robot
+    env: dict
+    tick_start: int
+    ticks: int
+    recorded: dict
+    status: np.ndarray
+    tick_t: np.ndarray
+    phone_t: np.ndarray
+    phone_tick: np.ndarray
+    phone_msg: np.ndarray
 
-    path = os.fspath(path)
+
+def _episode_log(path: str, episode: int) -> _EpisodeLog:
+    """Read ``data/demo_<episode>`` (or ``incomplete/demo_<episode>``) of ``path`` and its session log
+    (never writes; a file its recorder did not close is refused, naming ``teledex-rt recover``)."""
     if os.path.isdir(os.path.abspath(path) + ".parts"):  # a read never writes: consolidating is asked for
         raise RecordingError(f"{path} was not closed by its recorder (killed, or still recording): run "
                              f"`teledex-rt recover {path}` first (every finished episode is kept), or let the next "
@@ -113,6 +119,24 @@ def replay_episode(path: str | os.PathLike, episode: int, video: str | None = No
         pt = s["phone/t"][()]
         ptick = s["phone/tick"][()]
         msgs = s["phone/msg"].asstr()[()]
+    return _EpisodeLog(env, k0, n, rec, status, tick_t, pt, ptick, msgs)
+
+
+def replay_episode(path: str | os.PathLike, episode: int, video: str | None = None) -> ReplayReport:
+    """Replay ``data/demo_<episode>`` of ``path`` (or ``incomplete/demo_<episode>``) and compare
+    (``video``: also an MP4 of the replayed episode's MuJoCo scene).
+
+    Raises:
+        RecordingError: no such episode, or its session log is missing.
+    """
+    from ..config import ControllerConfig
+    from ..filter import FilterConfig
+    from ..pipeline import Pipeline
+    from ..sim import sim_robot
+
+    log_ = _episode_log(os.fspath(path), episode)
+    env, k0, n, rec, status = log_.env, log_.tick_start, log_.ticks, log_.recorded, log_.status
+    tick_t, pt, ptick, msgs = log_.tick_t, log_.phone_t, log_.phone_tick, log_.phone_msg
     changed = (sha256_file(env["controller_file"]) != env["controller_sha256"]
                or sha256_file(env["filter_file"]) != env["filter_sha256"])
     if changed:
