@@ -277,8 +277,9 @@ def test_a_flood_is_dropped_unread_memory_stays_flat_and_replay_decides_alike(ma
     grown = sum(d.size_diff for d in after.compare_to(before, "filename"))
     assert grown < 2_000_000  # 3000 frames did not pile up (~3 KB each would be 9 MB)
     time.sleep(0.3)  # the budget refills
+    last = got[-1].seq  # (read before the send: the link may take the frame before the next line runs)
     phone.send(frame(4000))
-    s = link.wait_for_sample(got[-1].seq, timeout=5)
+    s = link.wait_for_sample(last, timeout=5)
     assert s.position[0] == pytest.approx(4.0)
     phone.close()
     link.stop()

@@ -30,6 +30,37 @@ def serve(prefix: str, port: int, zport: int) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
+class Output:
+    """A child's stdout (and stderr) read as it comes, so the test can wait for a line (the child ready)
+    instead of sleeping a guess; ``text()`` afterwards is all of it."""
+
+    def __init__(self, proc: subprocess.Popen):
+        import threading
+
+        self.lines: list[str] = []
+        self._new = threading.Condition()
+        self._threads = [threading.Thread(target=self._read, args=(f,), daemon=True)
+                         for f in (proc.stdout, proc.stderr) if f is not None]
+        for th in self._threads:
+            th.start()
+
+    def _read(self, f) -> None:
+        for line in f:
+            with self._new:
+                self.lines.append(line)
+                self._new.notify_all()
+
+    def wait_for(self, text: str, timeout: float = 60.0) -> None:
+        with self._new:
+            ok = self._new.wait_for(lambda: any(text in x for x in self.lines), timeout)
+        assert ok, f"no {text!r} in {timeout} s:\n" + "".join(self.lines)
+
+    def text(self) -> str:
+        for th in self._threads:
+            th.join(5.0)
+        return "".join(self.lines)
+
+
 
 
 def test_phone_server_and_controller_on_two_processes(tmp_path):
@@ -263,23 +294,26 @@ def test_the_recorder_on_its_own_process_records_what_a_local_recording_would(tm
                                   "--no-qr", "--port", str(free_port())],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, MUJOCO_GL="egl"))
     R = np.eye(3)
+    output = Output(rec)
     try:
         phone = connect_phone(port, server)
-        time.sleep(1.5)
+        output.wait_for("following Zenoh")  # the recorder is up (however slow the machine) ...
+        time.sleep(1.0)  # ... and has the server's clock
         phone.play([app_frame(R, [0, 0, 0])] * 20)
         phone.play([app_frame(R, [0, 0.04 * min(1.0, i / 60), 0], button=True, button_secondary=(i < 10))
                     for i in range(120)])  # the secondary button starts an episode
         phone.play([app_frame(R, [0, 0.04, 0], button=True, button_secondary=(i < 10)) for i in range(40)])  # ... ends it
         phone.close()
-        stdout, err = rec.communicate(timeout=30)
+        rec.wait(timeout=30)
     finally:
         rec.kill()
         server.kill()
-    assert rec.returncode == 0, stdout + err
+    stdout = output.text()
+    assert rec.returncode == 0, stdout
     assert "demo_0" in stdout, stdout
     with h5py.File(out, "r") as f:
         ee = f["data/demo_0/obs/ee_pos"][()]
-    assert ee[-1][2] - ee[0][2] > 0.02  # the episode holds the motion
+    assert ee[-1][2] - ee[0][2] > 0.02, stdout  # the episode holds the motion
     r = subprocess.run(CLI + ["replay-episode", str(out), "--episode", "0"], capture_output=True, text=True,
                        timeout=120, env=dict(os.environ, MUJOCO_GL="egl"))
     assert r.returncode == 0 and "exact match" in r.stdout, r.stdout + r.stderr
@@ -294,17 +328,20 @@ def test_sim_follows_a_phone_served_on_another_process():
                                   f"tcp/127.0.0.1:{zport}", "--no-multicast", "--duration", "6", "--no-qr",
                                   "--port", str(free_port())],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    output = Output(sim)
     try:
         phone = connect_phone(port, server)
-        time.sleep(1.5)
+        output.wait_for("following Zenoh")  # the simulator is up ...
+        time.sleep(1.0)  # ... and has the server's clock
         R = np.eye(3)
         phone.play([app_frame(R, [0, 0, 0])] * 20)
         phone.play([app_frame(R, [0, 0.05 * min(1.0, i / 60), 0], button=True) for i in range(150)])
         phone.close()
-        out, _ = sim.communicate(timeout=30)
+        sim.wait(timeout=30)
     finally:
         sim.kill()
         server.kill()
+    out = output.text()
     assert sim.returncode == 0, out
     line = [x for x in out.splitlines() if "final EE position" in x][-1]
     final = np.array([float(v) for v in line.split("final EE position [")[1].split("]")[0].split(",")])
@@ -334,19 +371,22 @@ def test_one_recorder_records_two_robots_into_one_dataset(tmp_path):
         phone.play([app_frame(R, [0, dy, 0], button=True, button_secondary=(i < 10)) for i in range(30)])  # ... ends it
         phone.close()
 
+    output = Output(rec)
     try:
         a, b = connect_phone(p1, s1), connect_phone(p2, s2)
-        time.sleep(1.5)  # the recorder's clock estimates
+        output.wait_for("recording 2 robots")  # the recorder is up ...
+        time.sleep(1.0)  # ... and has both servers' clocks
         demo(a, 0.04)  # arm1's operator moves up 4 cm ...
         time.sleep(0.3)
         b.play([app_frame(R, [0, 0, 0])] * 5)
         demo(b, -0.03)  # ... then arm2's moves down 3 cm
-        stdout, err = rec.communicate(timeout=40)
+        rec.wait(timeout=40)
     finally:
         rec.kill()
         s1.kill()
         s2.kill()
-    assert rec.returncode == 0, stdout + err
+    stdout = output.text()
+    assert rec.returncode == 0, stdout
     with h5py.File(out, "r") as f:
         eps = {f[f"data/{d}"].attrs["robot_name"]: d for d in f["data"]}
         assert sorted(eps) == ["arm1", "arm2"] and sorted(eps.values()) == ["demo_0", "demo_1"], stdout
