@@ -195,6 +195,13 @@ def test_the_certificate_never_takes_a_wrong_guess_and_polish_makes_an_answer_ex
         assert (active == truth).all()
     for how in (ik_kernel.CERT_FREE, ik_kernel.CERT_LAST_SET, ik_kernel.CERT_SUBSET, ik_kernel.CERT_NONE):
         assert ways.get(how, 0) >= 20, ways
+    # a NaN bound is never taken as satisfied: nothing is certified, the solver (and its fallback) decides
+    out, H, g, C, lu = _random_qp(rng, 4, 6)
+    g[:] = 0.0  # the free minimum, x = 0, satisfies every other row
+    lu[0], lu[1] = -1.0, 1.0
+    lu[:, 2] = np.nan
+    for guess in (np.zeros(6, np.int8), np.array([0, 0, 1, 0, 0, 0], np.int8)):
+        assert ik_kernel.certified_minimum(out, guess, np.empty(4), np.empty(6)) == ik_kernel.CERT_NONE
 
 
 @pytest.mark.parametrize("name", ["xarm7", "panda"])

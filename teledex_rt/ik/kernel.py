@@ -382,10 +382,10 @@ def certified_minimum(out, active, x, z):  # pragma: no cover - compiled
         c = 0.0
         for j in range(n):
             c += C[r, j] * xs[j]
-        if c > lu[1, r]:
+        if not c <= lu[1, r]:  # (negated: a NaN bound counts as violated, never as satisfied)
             sign[r] = 1
             feasible = False
-        elif c < lu[0, r]:
+        elif not c >= lu[0, r]:
             sign[r] = -1
             feasible = False
     if feasible:

@@ -381,11 +381,12 @@ class DiffIK:
 
     def _solve(self) -> np.ndarray | None:
         """Solve the assembled QP: where a certificate holds, its certified solution (exact, no iteration:
-        the cost's minimum where no constraint binds, most ticks; the KKT point on the rows the last
-        constrained QP held, where the same joint limit or wall binds again; the arm bench counts both);
-        else proxsuite, hard workspace, else soft (joint limits always hard). proxsuite's warm start is
-        the last QP's certified solution and multipliers (else its own last answer); its answer is polished to the exact KKT point of the rows it
-        holds where that certifies, and those rows are the next guess."""
+        the cost's minimum where no constraint binds, most ticks; the KKT point on the rows that bind,
+        where they are the last constrained QP's or a subset of the ones that minimum violates; the arm
+        bench counts both); else proxsuite, hard workspace, else soft (joint limits always hard).
+        proxsuite's warm start is the last certified solution and its multipliers (else its own last
+        answer); its answer is polished to the exact KKT point of the rows it holds where that
+        certifies, and those rows are the next guess."""
         how = ik_kernel.certified_minimum(self._out, self._active, self._x_cert, self._z_cert)
         if how != ik_kernel.CERT_NONE:
             self._warm_from_cert = True
