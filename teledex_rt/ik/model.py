@@ -42,6 +42,35 @@ class EEKinematics(NamedTuple):
     jacobian: np.ndarray
 
 
+def _controlled_model(model, spec: ModelSpec, path: str):
+    """The model whose configuration is the controlled joints (checked: each a joint of ``path`` with one
+    DoF; locked joints at their values), and its neutral configuration."""
+    names = [model.names[i] for i in range(1, model.njoints)]
+    for jn in spec.joints:
+        if jn not in names:
+            raise ConfigError("model.joints", jn, f"a joint of {path}: {', '.join(names)}")
+        j = model.joints[model.getJointId(jn)]
+        if j.nq != 1 or j.nv != 1:
+            raise ConfigError("model.joints", jn, "a revolute, continuous or prismatic joint (1 DoF)")
+    q0 = pin.neutral(model)
+    for jn, val in spec.locked.items():
+        if jn not in names:
+            raise ConfigError(f"model.locked.{jn}", val, f"a joint of {path}: {', '.join(names)}")
+        q0[model.joints[model.getJointId(jn)].idx_q] = val
+    # the other joints fixed at their values in Pinocchio's reduced model: its configuration is
+    # then just the controlled joints (a panda's fingers: two joints less in every FK). Where
+    # Pinocchio cannot reduce a model (so100: a joint and a link share a name) the full one
+    # serves, the other joints held at their values in every call (_full).
+    others = [model.getJointId(nm) for nm in names if nm not in spec.joints]
+    if others:
+        try:
+            model = pin.buildReducedModel(model, others, q0)
+            q0 = pin.neutral(model)
+        except ValueError as exc:
+            log.debug("%s: no reduced model (%s); the full one with the others held", path, exc)
+    return model, q0
+
+
 class KinematicModel:
     """Pinocchio kinematics of the controlled joints (the others held at fixed values).
 
@@ -60,29 +89,7 @@ class KinematicModel:
         path = find_model(spec.source, spec.base_dir)
         model = load_pinocchio(path)
         self.path = path
-        names = [model.names[i] for i in range(1, model.njoints)]
-        for jn in spec.joints:
-            if jn not in names:
-                raise ConfigError("model.joints", jn, f"a joint of {path}: {', '.join(names)}")
-            j = model.joints[model.getJointId(jn)]
-            if j.nq != 1 or j.nv != 1:
-                raise ConfigError("model.joints", jn, "a revolute, continuous or prismatic joint (1 DoF)")
-        q0 = pin.neutral(model)
-        for jn, val in spec.locked.items():
-            if jn not in names:
-                raise ConfigError(f"model.locked.{jn}", val, f"a joint of {path}: {', '.join(names)}")
-            q0[model.joints[model.getJointId(jn)].idx_q] = val
-        # the other joints fixed at their values in Pinocchio's reduced model: its configuration is
-        # then just the controlled joints (a panda's fingers: two joints less in every FK). Where
-        # Pinocchio cannot reduce a model (so100: a joint and a link share a name) the full one
-        # serves, the other joints held at their values in every call (_full).
-        others = [model.getJointId(nm) for nm in names if nm not in spec.joints]
-        if others:
-            try:
-                model = pin.buildReducedModel(model, others, q0)
-                q0 = pin.neutral(model)
-            except ValueError as exc:
-                log.debug("%s: no reduced model (%s); the full one with the others held", path, exc)
+        model, q0 = _controlled_model(model, spec, path)
         idx_q = [model.joints[model.getJointId(jn)].idx_q for jn in spec.joints]
         idx_v = [model.joints[model.getJointId(jn)].idx_v for jn in spec.joints]
         self.idx_q = np.array(idx_q)
@@ -103,7 +110,30 @@ class KinematicModel:
         self.model = model
         self.data = model.createData()
         self._oMf_ee = self.data.oMf[self.ee_frame]  # a reference into data: follows each FK
-        # limits of the controlled joints
+        self._set_limits(model, limits)
+        home = spec.home
+        if home is None:
+            home = np.clip(np.zeros(self.n), self.lower, self.upper)
+        if ((home < self.lower) | (home > self.upper)).any():
+            j = int(np.argmax((home < self.lower) | (home > self.upper)))
+            raise ConfigError("model.home", home.tolist(),
+                              f"inside the limits (joint {self.joint_names[j]}: [{self.lower[j]:.3f}, {self.upper[j]:.3f}] rad, margin included)")
+        self.home = _readonly(np.array(home, dtype=float))
+        self._last_key: bytes | None = None
+        self._last: EEKinematics | None = None
+        self._T_base_inv = None
+        if self.base_frame:
+            pin.framesForwardKinematics(model, self.data, self._full(self.home))
+            T = self.data.oMf[self.base_frame].inverse()
+            if not T.isIdentity(1e-12):  # skip the change of frame when the base is the model root
+                self._T_base_inv = T
+                R6 = np.zeros((6, 6))
+                R6[:3, :3] = R6[3:, 3:] = T.rotation
+                self._R_base_inv6 = R6
+
+    def _set_limits(self, model, limits: LimitSpec) -> None:
+        """The controlled joints' limits: position (the file's, else the URDF's, less the margin),
+        velocity (the file's, else the URDF's scaled), acceleration and jerk (the file's)."""
         lo = model.lowerPositionLimit[self.idx_q].copy()
         hi = model.upperPositionLimit[self.idx_q].copy()
         if limits.lower is not None:
@@ -127,25 +157,6 @@ class KinematicModel:
         self.acceleration = _readonly(limits.acceleration.copy())
         #: joint jerk limits [rad/s^3], or None (not limited)
         self.jerk = None if limits.jerk is None else _readonly(limits.jerk.copy())
-        home = spec.home
-        if home is None:
-            home = np.clip(np.zeros(self.n), self.lower, self.upper)
-        if ((home < self.lower) | (home > self.upper)).any():
-            j = int(np.argmax((home < self.lower) | (home > self.upper)))
-            raise ConfigError("model.home", home.tolist(),
-                              f"inside the limits (joint {self.joint_names[j]}: [{self.lower[j]:.3f}, {self.upper[j]:.3f}] rad, margin included)")
-        self.home = _readonly(np.array(home, dtype=float))
-        self._last_key: bytes | None = None
-        self._last: EEKinematics | None = None
-        self._T_base_inv = None
-        if self.base_frame:
-            pin.framesForwardKinematics(model, self.data, self._full(self.home))
-            T = self.data.oMf[self.base_frame].inverse()
-            if not T.isIdentity(1e-12):  # skip the change of frame when the base is the model root
-                self._T_base_inv = T
-                R6 = np.zeros((6, 6))
-                R6[:3, :3] = R6[3:, 3:] = T.rotation
-                self._R_base_inv6 = R6
 
     def _full(self, q: np.ndarray) -> np.ndarray:
         qf = self._q_full  # reused buffer: Pinocchio copies what it needs
