@@ -749,6 +749,53 @@ def _is_index(path: str) -> bool:
         return False
 
 
+def _write_consolidated(out, path: str, parts: str, base: str, finished: list[int], partial: list[int],
+                        sessions: list[str]) -> None:
+    """Into the new file ``out``: the base file's groups, each finished episode's part as ``data/demo_N``,
+    each open one (not also finished) as ``incomplete/demo_N`` up to its last flush, every session log,
+    then the summary attributes. An open episode's part or a session log that cannot be read is named in
+    the log and left out; a finished episode's raises (nothing is consolidated without it). The parts
+    are only read."""
+    env_args = None
+    data = out.create_group("data")
+    if os.path.exists(base):
+        with _open_read(base) as b:
+            for key in ("data", "sessions", "incomplete"):
+                if key not in b:
+                    continue
+                dst = out.require_group(key)
+                for d in b[key]:
+                    _copy_group(b[key][d], dst, d)
+            env_args = b["data"].attrs.get("env_args") if "data" in b else None
+    for i in finished:
+        with _open_read(os.path.join(parts, f"demo_{i}.h5")) as f:
+            _copy_group(f[f"data/demo_{i}"], data, f"demo_{i}")
+            env_args = f[f"data/demo_{i}"].attrs.get("env_args", env_args)
+    for i in partial:
+        if i in finished:
+            continue
+        p = os.path.join(parts, f"demo_{i}.partial.h5")
+        try:
+            with _open_read(p) as f:
+                g = f[f"data/demo_{i}"]
+                n = int(g["obs/t"].shape[0])
+                _copy_group(g, out.require_group("incomplete"), f"demo_{i}",
+                            {"num_samples": n, "complete": False, "recovered": True})
+                _add_rewards_dones(out["incomplete"][f"demo_{i}"], n)
+            log.warning("%s: episode demo_%d was open when the recorder stopped: kept as incomplete/demo_%d "
+                        "(%d samples, up to its last flush)", path, i, i, n)
+        except (OSError, KeyError) as exc:
+            log.warning("%s: the open episode demo_%d could not be read (%s); dropped", path, i, exc)
+    for s in sessions:
+        try:
+            with _open_read(os.path.join(parts, s)) as f:
+                _copy_group(f["session"], out.require_group("sessions"), s[8:-3])
+        except (OSError, KeyError) as exc:
+            log.warning("%s: session log %s could not be read (%s); replay-episode will not work for "
+                        "its episodes", path, s, exc)
+    _write_summary(out, data, env_args)
+
+
 def recover(path: str | os.PathLike, _locked: bool = False) -> bool:
     """Consolidate ``path`` and its ``.parts`` folder into one self-contained file (after a crash or a
     clean stop). Finished episodes become ``data/demo_N``; an episode that was open becomes
@@ -791,46 +838,9 @@ def recover(path: str | os.PathLike, _locked: bool = False) -> bool:
     if not os.path.exists(base) and os.path.exists(path) and not _is_index(path):
         base = path  # the file was never moved aside (killed before): it is the base, kept whole
     tmp = path + ".tmp"
-    env_args = None
     with _io(path, "consolidating the recording"):
         with h5py.File(tmp, "w") as out:
-            data = out.create_group("data")
-            if os.path.exists(base):
-                with _open_read(base) as b:
-                    for key in ("data", "sessions", "incomplete"):
-                        if key not in b:
-                            continue
-                        dst = out.require_group(key)
-                        for d in b[key]:
-                            _copy_group(b[key][d], dst, d)
-                    env_args = b["data"].attrs.get("env_args") if "data" in b else None
-            for i in finished:
-                with _open_read(os.path.join(parts, f"demo_{i}.h5")) as f:
-                    _copy_group(f[f"data/demo_{i}"], data, f"demo_{i}")
-                    env_args = f[f"data/demo_{i}"].attrs.get("env_args", env_args)
-            for i in partial:
-                if i in finished:
-                    continue
-                p = os.path.join(parts, f"demo_{i}.partial.h5")
-                try:
-                    with _open_read(p) as f:
-                        g = f[f"data/demo_{i}"]
-                        n = int(g["obs/t"].shape[0])
-                        _copy_group(g, out.require_group("incomplete"), f"demo_{i}",
-                                    {"num_samples": n, "complete": False, "recovered": True})
-                        _add_rewards_dones(out["incomplete"][f"demo_{i}"], n)
-                    log.warning("%s: episode demo_%d was open when the recorder stopped: kept as incomplete/demo_%d "
-                                "(%d samples, up to its last flush)", path, i, i, n)
-                except (OSError, KeyError) as exc:
-                    log.warning("%s: the open episode demo_%d could not be read (%s); dropped", path, i, exc)
-            for s in sessions:
-                try:
-                    with _open_read(os.path.join(parts, s)) as f:
-                        _copy_group(f["session"], out.require_group("sessions"), s[8:-3])
-                except (OSError, KeyError) as exc:
-                    log.warning("%s: session log %s could not be read (%s); replay-episode will not work for "
-                                "its episodes", path, s, exc)
-            _write_summary(out, data, env_args)
+            _write_consolidated(out, path, parts, base, finished, partial, sessions)
         _fsync_file(tmp)
         os.replace(tmp, path)
         _fsync_dir(os.path.dirname(path))
