@@ -272,18 +272,24 @@ def integrate(x, lb, ub, q, dt, const, q_out, dq_out):  # pragma: no cover - com
 
 
 @_compiled()
-def _on_active_set(out, active, x, z, wrong, n, rows):  # pragma: no cover - compiled
+def _row(C, r, x):  # pragma: no cover - compiled
+    """Row r of C times x."""
+    c = 0.0
+    for j in range(x.shape[0]):
+        c += C[r, j] * x[j]
+    return c
+
+
+@_compiled()
+def _on_active_set(out, active, x, z, n, rows):  # pragma: no cover - compiled
     """The KKT point of the QP with the rows of ``active`` held at their bound (+1 upper, -1 lower) as
     equalities; True (written to x, and the rows' multipliers to z, 0 on the free rows: proxsuite's
     convention) when it is the QP's solution: every multiplier of the right sign
-    (>= 0 on an upper bound, <= 0 on a lower one) and every other row satisfied exactly. ``wrong``
-    (int8, rows) is set to the held rows whose multiplier has the wrong sign (the rows that should
-    not be held), 0 elsewhere."""
+    (>= 0 on an upper bound, <= 0 on a lower one) and every other row satisfied exactly."""
     h0, g0, c0, lu0, size = _output_layout(n, rows)
     H = out[h0:g0].reshape((n, n))
     C = out[c0:lu0].reshape((rows, n))
     lu = out[lu0:size].reshape((2, rows))
-    wrong[:] = 0
     m = 0
     for r in range(rows):
         if active[r] != 0:
@@ -310,32 +316,25 @@ def _on_active_set(out, active, x, z, wrong, n, rows):  # pragma: no cover - com
     for i in range(n + m):
         if not math.isfinite(s[i]):
             return False
-    ok = True
     k = n
     for r in range(rows):
         if active[r] != 0:
             nu = s[k]
             k += 1
             if (active[r] > 0 and not nu >= 0.0) or (active[r] < 0 and not nu <= 0.0):
-                wrong[r] = 1
-                ok = False
+                return False
+        elif not (lu[0, r] <= _row(C, r, s[:n]) <= lu[1, r]):
+            return False
+    for i in range(n):
+        x[i] = s[i]
+    k = n
+    for r in range(rows):
+        if active[r] != 0:
+            z[r] = s[k]
+            k += 1
         else:
-            c = 0.0
-            for j in range(n):
-                c += C[r, j] * s[j]
-            if not (lu[0, r] <= c <= lu[1, r]):
-                ok = False
-    if ok:
-        for i in range(n):
-            x[i] = s[i]
-        k = n
-        for r in range(rows):
-            if active[r] != 0:
-                z[r] = s[k]
-                k += 1
-            else:
-                z[r] = 0.0
-    return ok
+            z[r] = 0.0
+    return True
 
 
 @_compiled(_CERTIFIED)
@@ -379,9 +378,7 @@ def certified_minimum(out, active, x, z):  # pragma: no cover - compiled
     sign = np.zeros(rows, np.int8)  # the rows violated (their side), else the ones active holds
     feasible = True
     for r in range(rows):
-        c = 0.0
-        for j in range(n):
-            c += C[r, j] * xs[j]
+        c = _row(C, r, xs)
         if not c <= lu[1, r]:  # (negated: a NaN bound counts as violated, never as satisfied)
             sign[r] = 1
             feasible = False
@@ -392,12 +389,11 @@ def certified_minimum(out, active, x, z):  # pragma: no cover - compiled
         x[:] = xs
         z[:] = 0.0
         return CERT_FREE
-    wrong = np.empty(rows, np.int8)
     held = False
     for r in range(rows):
         if active[r] != 0:
             held = True
-    if held and _on_active_set(out, active, x, z, wrong, n, rows):
+    if held and _on_active_set(out, active, x, z, n, rows):
         return CERT_LAST_SET
     cand = np.empty(GUESS_ROWS, np.int64)
     m = 0
@@ -425,7 +421,7 @@ def certified_minimum(out, active, x, z):  # pragma: no cover - compiled
             for r in range(rows):
                 if guess[r] != active[r]:
                     same = False
-            if not same and _on_active_set(out, guess, x, z, wrong, n, rows):
+            if not same and _on_active_set(out, guess, x, z, n, rows):
                 active[:] = guess
                 return CERT_SUBSET
     return CERT_NONE
@@ -444,14 +440,11 @@ def polish(out, x0, active, x, z):  # pragma: no cover - compiled
     C = out[c0:lu0].reshape((rows, n))
     lu = out[lu0:size].reshape((2, rows))
     for r in range(rows):
-        c = 0.0
-        for j in range(n):
-            c += C[r, j] * x0[j]
+        c = _row(C, r, x0)
         if c >= lu[1, r] - POLISH_TOL * (1.0 + abs(lu[1, r])):
             active[r] = 1
         elif c <= lu[0, r] + POLISH_TOL * (1.0 + abs(lu[0, r])):
             active[r] = -1
         else:
             active[r] = 0
-    wrong = np.empty(rows, np.int8)
-    return _on_active_set(out, active, x, z, wrong, n, rows)
+    return _on_active_set(out, active, x, z, n, rows)
