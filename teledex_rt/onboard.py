@@ -602,16 +602,21 @@ def cmd_robot(args) -> int:
 
     from .paths import out_file
 
+    if args.action == "new":  # refused before the model is read
+        out_file("--out", args.out, what="controller files")
     source = _source(args.model)
     report = inspect_model(source, ee=args.ee, base=args.base)
     if args.action == "new":
-        out_file("--out", args.out, what="controller files")
         name = args.name or re.sub(r"[^A-Za-z0-9_]+", "_", os.path.splitext(os.path.basename(args.out))[0])
         text = controller_text(report, name)
         config = _load_text(text, os.path.dirname(os.path.abspath(args.out)))  # it loads, or the check says why
         check_mujoco(config, report.findings)
-        with open(args.out, "x", encoding="utf-8") as f:
-            f.write(text)
+        try:
+            with open(args.out, "x", encoding="utf-8") as f:  # exclusively: a file made since the check is refused
+                f.write(text)
+        except FileExistsError:
+            raise ConfigError("--out", args.out, "a file that does not exist yet (controller files are never "
+                                                 "overwritten)") from None
         print(report.text(), flush=True)
         print(f"wrote {args.out}: try it with `teledex-rt replay teledex_rt/data/demo_trace.jsonl --robot {args.out} "
               f"--out ticks.jsonl` or `teledex-rt sim --robot {args.out}`", flush=True)

@@ -59,8 +59,23 @@ def out_file(field: str, path: str, new: bool = True, what: str = "outputs") -> 
     return path
 
 
-def out_folder(field: str, path: str) -> str:
-    """An output folder: made if missing (its parent must exist); an existing file is refused."""
+#: ``--replace``'s help, the same in every command with an output folder (``demo``, ``bench``, ``hardware
+#: build``): ``files`` names the command's own files
+REPLACE_HELP = ("write into a non-empty --out folder: only the command's own files ({files}) are overwritten; "
+                "nothing else in it is touched or deleted")
+
+
+def out_folder(field: str, path: str, replace: bool = False, parents: bool = False,
+               flag: str = "--replace") -> str:
+    """An output folder, checked where it enters (before any heavy work): not a file; its parent exists
+    (``parents``: any missing parents are made with it); and empty or missing, unless ``replace``: no
+    command writes into a folder that holds something. With ``replace`` (the command's ``flag``) the
+    command writes into it anyway: the files of the same names as its own outputs are overwritten, nothing
+    else in the folder is touched or deleted.
+
+    Raises:
+        ConfigError: naming ``field``, the path and what is allowed.
+    """
     import os
 
     from .errors import ConfigError
@@ -68,7 +83,21 @@ def out_folder(field: str, path: str) -> str:
     if os.path.exists(path) and not os.path.isdir(path):
         raise ConfigError(field, path, "a folder (this is a file)")
     parent = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(parent):
+    if not parents and not os.path.isdir(parent):
         raise ConfigError(field, path, f"a folder in an existing folder ({parent} does not exist)")
+    above = parent
+    while parents and not os.path.exists(above) and os.path.dirname(above) != above:
+        above = os.path.dirname(above)  # the nearest existing folder above: the missing ones are made in it
+    if not os.path.isdir(above):
+        raise ConfigError(field, path, f"a folder under folders ({above} is a file)")
+    if not replace and os.path.isdir(path):
+        try:
+            held = sorted(os.listdir(path))
+        except OSError as exc:
+            raise ConfigError(field, path, f"a folder that can be read ({exc.strerror})") from None
+        if held:
+            raise ConfigError(field, path, f"an empty or new folder (this one holds {len(held)} "
+                                           f"{'entry' if len(held) == 1 else 'entries'}, e.g. "
+                                           f"{held[0]!r}: never overwritten; {flag} writes into it anyway, "
+                                           "overwriting only this command's own files and deleting nothing)")
     return path
-

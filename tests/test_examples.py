@@ -66,7 +66,8 @@ def test_demo_runs_the_pipeline_headless_and_writes_its_pictures(tmp_path):
     for name in ("demo_arm.png", "demo_arm_scene.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     digest = [x for x in out.splitlines() if "digest" in x]
-    again = _cli("demo", "--out", str(tmp_path), "--no-render")
+    again = _cli("demo", "--out", str(tmp_path), "--no-render", "--replace")  # the folder holds the first run's
+    assert again.returncode == 0, again.stdout + again.stderr
     assert digest == [x for x in again.stdout.splitlines() if "digest" in x]  # deterministic
 
 
@@ -106,6 +107,6 @@ def test_retarget_and_hand_demo_from_the_command_line(tmp_path):
     assert r.returncode == 0, r.stderr
     q = np.load(out)
     assert q.shape == (621, 16) and np.isfinite(q).all()
-    r = _cli("demo", "--hand", "--no-render", "--out", str(tmp_path))
+    r = _cli("demo", "--hand", "--no-render", "--out", str(tmp_path / "hand"))  # a new folder (tmp_path holds q.npy)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "hand (allegro_right, 16 joints)" in r.stdout and "limit violations 0" in r.stdout

@@ -427,7 +427,8 @@ def test_cli_builds_and_rejects_bad_parameters(tmp_path):
 def _manifest():
     f = STL_DIR / "manifest.json"
     if not f.is_file():
-        pytest.fail("hardware/stl/manifest.json is missing: run teledex-rt hardware build --release --out hardware/stl")
+        pytest.fail("hardware/stl/manifest.json is missing: run "
+                    "teledex-rt hardware build --release --replace --out hardware/stl")
     return json.loads(f.read_text())
 
 

@@ -9,16 +9,21 @@ import signal
 import sys
 
 from ..errors import ConfigError
-from ..paths import out_file, out_folder
+from ..paths import REPLACE_HELP, out_file, out_folder
+from ..video import video_path
 from .common import (PhoneSource, build_pipeline, link_args, link_config, live_args, pipeline_args,
                      source_prefix, zenoh_args)
+
+
+#: the files ``demo`` writes into --out (the arm demo; --link: demo_link.png, demo_scene.png)
+DEMO_FILES = ("demo_arm.png", "demo_arm_scene.png", "demo_link.png", "demo_scene.png")
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from ..robot.render import headless_gl
 
     headless_gl()
-    out_folder("--out", args.out)
+    out_folder("--out", args.out, replace=args.replace)
     if not (0.05 <= args.speed <= 20.0):
         raise ConfigError("--speed", args.speed, "a playback speed in [0.05, 20]")
     if args.link and args.robot != "xarm7":
@@ -27,6 +32,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise ConfigError("--video", args.video, "without --link (the video is the arm demo's MuJoCo scene)")
     if args.link and args.hand:
         raise ConfigError("--hand", True, "without --link (the hand demo is the arm pipeline's)")
+    if args.video:
+        video_path(args.video)
     if args.link:
         from ..demo import run_link_demo
 
@@ -52,6 +59,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     headless_gl()
     out_file("--out", args.out)
+    if args.video:
+        video_path(args.video)
     pipe = build_pipeline(args)
     robot = None
     if not args.no_sim:
@@ -98,6 +107,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     """Live: phone -> link -> pipeline -> MuJoCo (viewer with a display, else headless)."""
+    if args.capture:  # refused before anything loads (the link opens it exclusively: a race is refused too)
+        out_file("--capture", args.capture, what="traces")
     import numpy as np
 
     from ..link.server import LinkServer
@@ -170,6 +181,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from ..robot.render import headless_gl
 
     headless_gl()
+    out_folder("--out", args.out, replace=args.replace, parents=True)
     from ..bench import SUITES, run
 
     suites = tuple(args.suite) if args.suite else SUITES
@@ -187,7 +199,9 @@ def add_parsers(sub) -> None:
     d.add_argument("--link", action="store_true",
                    help="instead: the stream over a loopback WebSocket into the teledex-compatible Session API")
     d.add_argument("--speed", type=float, default=1.0, help="--link: playback speed of the bundled 12 s stream")
-    d.add_argument("--out", default="demo-out", help="folder for the plot and the rendered frame")
+    d.add_argument("--out", default="demo-out", help="folder for the plot and the rendered frame: empty or new "
+                                                      "(default demo-out)")
+    d.add_argument("--replace", action="store_true", help=REPLACE_HELP.format(files=", ".join(DEMO_FILES)))
     d.add_argument("--no-render", action="store_true", help="skip the MuJoCo camera frame")
     d.add_argument("--video", metavar="FILE.mp4", help="also write a video of the MuJoCo scene (30 fps)")
     d.set_defaults(func=cmd_demo)
@@ -213,7 +227,9 @@ def add_parsers(sub) -> None:
 
     b = sub.add_parser("bench", help="every latency/jitter benchmark: results.json, report.md, plots")
     b.add_argument("--quick", action="store_true", help="short run (CI, under a minute)")
-    b.add_argument("--out", default="bench-out", help="output folder")
+    b.add_argument("--out", default="bench-out", help="output folder: empty or new (default bench-out)")
+    b.add_argument("--replace", action="store_true",
+                   help=REPLACE_HELP.format(files="results.json, report.md and the plots (.png)"))
     b.add_argument("--suite", action="append", help="only these suites (repeatable): link e2e loop arm hand feel franka so101 zenoh")
     b.add_argument("--check", metavar="BASELINE.json", help="fail when a ratio regressed past the baseline's margin")
     b.set_defaults(func=cmd_bench)

@@ -31,7 +31,8 @@ def add_retarget_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("landmarks", help=".npy of (N, 21, 3) or (21, 3) landmarks [m]")
     r.add_argument("--hand", default="allegro_right", help="hand file name (controllers/hands/) or .toml path "
                                                           "(default allegro_right)")
-    r.add_argument("--out", help="write the joints here (.npy, N x n, float64 [rad]); default: summary only")
+    r.add_argument("--out", help="write the joints here, a new file (.npy, N x n, float64 [rad]; never overwritten); "
+                                 "default: summary only")
     r.add_argument("--frame", choices=("auto", "world", "wrist"), default="auto",
                    help="world: the app's world_landmarks (camera axes); wrist: already in the MANO wrist frame; "
                         "auto (default): wrist when every frame has its wrist at the origin")
@@ -63,6 +64,13 @@ def _load(path: str) -> np.ndarray:
     return a.astype(float)
 
 
+def _out_path(path: str) -> str:
+    """``--out``'s file as NumPy names it (``.npy`` added when missing), a new file in an existing folder."""
+    from ..paths import out_file
+
+    return out_file("--out", path if path.endswith(".npy") else path + ".npy", what="joint files")
+
+
 def detect_frame(seq: np.ndarray) -> str:
     """ "wrist" when every finite frame has its wrist at the origin (1 um), else "world"."""
     w = seq[:, 0]
@@ -76,6 +84,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     from .config import HandConfig
     from .retarget import Retargeter, RetargetStatus
 
+    out_path = _out_path(args.out) if args.out else None  # refused before any work
     seq = _load(args.landmarks)
     cfg = HandConfig.load(args.hand)
     rt = Retargeter(cfg)
@@ -117,9 +126,16 @@ def cmd_retarget(args: argparse.Namespace) -> int:
               f"velocity-limited frames {limited}; bad frames {bad}\n")
     if args.names:
         out.write("joints: " + ", ".join(rt.joint_names) + "\n")
-    if args.out:
-        np.save(args.out, Q)
-        out.write(f"wrote {args.out} ({Q.shape[0]} x {Q.shape[1]} joints [rad])\n")
+    if out_path is not None:
+        try:
+            with open(out_path, "xb") as f:  # exclusively: a file made since the check is refused too
+                np.save(f, Q)
+        except FileExistsError:
+            raise ConfigError("--out", out_path, "a file that does not exist yet (joint files are never "
+                                                 "overwritten)") from None
+        except OSError as exc:
+            raise ConfigError("--out", out_path, f"a file that can be created ({exc.strerror})") from None
+        out.write(f"wrote {out_path} ({Q.shape[0]} x {Q.shape[1]} joints [rad])\n")
     return 0
 
 

@@ -38,15 +38,16 @@ class BuildResult:
     pictures: dict[str, Path] = field(default_factory=dict)  #: picture name -> PNG
 
 
-def _export(asm: Assembly, name: str, out: Path, step: bool) -> tuple[Path, Path | None]:
+def _export(asm: Assembly, name: str, out: Path, step: bool, stem: str = "") -> tuple[Path, Path | None]:
+    """``<stem>.stl`` (and ``.step``) of part ``name`` in ``out`` (``stem``: default the part's name)."""
     bd = require_cad()
     solid = asm.parts[name].solid
-    stl = out / f"{name}.stl"
+    stl = out / f"{stem or name}.stl"
     if not bd.export_stl(solid, str(stl), tolerance=STL_TOLERANCE, angular_tolerance=STL_ANGULAR):
         raise OSError(f"could not write {stl}")
     stp = None
     if step:
-        stp = out / f"{name}.step"
+        stp = out / f"{stem or name}.step"
         if not bd.export_step(solid, str(stp), timestamp="2000-01-01T00:00:00"):
             raise OSError(f"could not write {stp}")
     return stl, stp
@@ -129,8 +130,7 @@ def build_release(root: str | Path = "hardware/stl", render: bool = True) -> dic
             for name, target in targets.items():
                 rel = target.relative_to(root).as_posix()
                 if rel not in manifest["files"]:
-                    stl, _ = _export(asm, name, target.parent, step=False)
-                    stl.replace(target)
+                    _export(asm, name, target.parent, step=False, stem=target.stem)  # its own name only
                     record(asm, name, target)
                 files[name] = rel
             (d / "t_ph.toml").write_text(t_ph_toml(params, preset), encoding="utf-8")

@@ -17,9 +17,16 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
+from ..paths import REPLACE_HELP, out_folder
 from .params import DEFAULT_PRESET, PHONES, WRISTS, MountParams, parse_override, presets
 
 log = logging.getLogger(__name__)
+
+#: what ``build`` writes into --out (``--release``: parts/, one folder per preset, manifest.json, the guide
+#: and its pictures), the files ``--replace`` may overwrite
+BUILD_FILES = ("<part>.stl, <part>.step, <part>.png, assembly.png, assembly_side.png, t_ph.toml, params.toml, "
+               "GUIDE.md; one <preset>/ folder of them each with several presets; --release: parts/, <preset>/, "
+               "manifest.json")
 
 
 def add_cli(subparsers) -> argparse.ArgumentParser:
@@ -36,8 +43,9 @@ def add_cli(subparsers) -> argparse.ArgumentParser:
     b.add_argument("--phone", choices=tuple(PHONES), help="phone model instead of a preset")
     b.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override one parameter, e.g. camera_distance=160 (repeatable; --list shows them)")
-    b.add_argument("--out", default="hardware/build", help="output folder (default hardware/build); one "
-                                                            "sub-folder per preset when several")
+    b.add_argument("--out", default="hardware/build", help="output folder, empty or new (default hardware/build); "
+                                                            "one sub-folder per preset when several")
+    b.add_argument("--replace", action="store_true", help=REPLACE_HELP.format(files=BUILD_FILES))
     b.add_argument("--no-step", action="store_true", help="skip the STEP files")
     b.add_argument("--no-render", action="store_true", help="skip the pictures (the guide is still written)")
     b.add_argument("--release", action="store_true",
@@ -66,6 +74,7 @@ def run_cli(args: argparse.Namespace) -> int:
         print("presets: " + ", ".join(presets()))
         print(MountParams.describe())
         return 0
+    out_folder("--out", args.out, replace=args.replace, parents=True)  # before any CAD work
     from .build import build, build_release
 
     if not args.no_render:

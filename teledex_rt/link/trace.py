@@ -64,13 +64,25 @@ def line_text(obj: dict) -> str:
 class TraceWriter:
     """Writes trace lines; each line is flushed, so a killed process loses at most one.
 
+    The file is created new (exclusively, ``O_EXCL``: race-free): an existing file is never truncated or
+    appended to. Only ``reopen=True`` appends, for the writer's own owner reopening a trace it created
+    itself (a :class:`~teledex_rt.link.server.LinkServer` started again: its clock runs on, so the lines
+    stay in time order and the next connect starts a new connection, as a reconnect does).
+
     Thread-safe. Use as a context manager or call :meth:`close`.
+
+    Raises:
+        TraceError: the file exists (``reopen=False``), or cannot be created.
     """
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, reopen: bool = False):
         self.path = os.fspath(path)
+        self.created = not reopen  #: this writer made the file (so it may remove it again if left empty)
         try:
-            self._f: IO[str] | None = open(self.path, "w", encoding="utf-8", buffering=1)
+            self._f: IO[str] | None = open(self.path, "a" if reopen else "x", encoding="utf-8", buffering=1)
+        except FileExistsError:
+            raise TraceError(f"capture file (--capture) {self.path!r} exists: a trace is never overwritten or "
+                             "appended to; choose a new file") from None
         except OSError as exc:
             raise TraceError(f"cannot open capture file {self.path!r} for writing: {exc}") from exc
         self._lock = threading.Lock()
@@ -95,11 +107,19 @@ class TraceWriter:
     def event(self, t: float, kind: str, peer: str, code: int | None = None) -> None:
         self._write(event_line(t, kind, peer, code))
 
-    def close(self) -> None:
+    def close(self, discard_empty: bool = False) -> None:
+        """Close the file (idempotent); ``discard_empty``: also remove it when this writer created it and
+        wrote no line (a start that failed leaves nothing behind)."""
         with self._lock:
             if self._f is not None:
                 self._f.close()
                 self._f = None
+                if discard_empty and self.created and self.lines == 0:
+                    try:
+                        if os.path.getsize(self.path) == 0:
+                            os.unlink(self.path)
+                    except OSError:
+                        pass
 
     def __enter__(self) -> "TraceWriter":
         return self

@@ -36,10 +36,11 @@ def export_lerobot(path: str | os.PathLike, out: str | os.PathLike, repo_id: str
     Raises:
         RecordingError: lerobot missing (the message names the extra), no episodes, ``out`` exists.
     """
-    LeRobotDataset = _require_lerobot()
     out = os.fspath(out)
-    if os.path.exists(out):
-        raise RecordingError(f"--out {out} exists; LeRobot creates the dataset folder itself: choose a new one")
+    if os.path.exists(out):  # before anything else: an existing folder (or file) is never written into
+        raise RecordingError(f"--out {out} exists; LeRobot creates the dataset folder itself: choose a new one "
+                             "(nothing is ever written into an existing one)")
+    LeRobotDataset = _require_lerobot()
     if not 1 <= fps <= 500:
         raise RecordingError(f"--fps {fps} is invalid; allowed: [1, 500]")
     fps_i = int(round(fps))

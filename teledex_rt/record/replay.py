@@ -128,12 +128,17 @@ def replay_episode(path: str | os.PathLike, episode: int, video: str | None = No
 
     Raises:
         RecordingError: no such episode, or its session log is missing.
+        ConfigError: ``video`` exists (never overwritten), is not ``.mp4``, or its folder does not exist.
     """
     from ..config import ControllerConfig
     from ..filter import FilterConfig
     from ..pipeline import Pipeline
     from ..sim import sim_robot
 
+    if video:
+        from ..video import video_path
+
+        video_path(video)  # refused before any work (a video is never overwritten)
     log_ = _episode_log(os.fspath(path), episode)
     env, k0, n, rec, status = log_.env, log_.tick_start, log_.ticks, log_.recorded, log_.status
     tick_t, pt, ptick, msgs = log_.tick_t, log_.phone_t, log_.phone_tick, log_.phone_msg
