@@ -3,7 +3,6 @@ against the real link over HTTPS/WSS on loopback."""
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import ssl
@@ -241,8 +240,7 @@ def test_serve_web_prints_the_page_url_and_the_certificate(cfgdir, tmp_path):
                        timeout=60, env=env)
     assert r.returncode == 0, r.stderr
     assert "https://127.0.0.1:" in r.stdout and "#t=" in r.stdout and "SHA-256 fingerprint" in r.stdout
-    saved = json.loads((cfgdir / "sessions.json").read_text()) if (cfgdir / "sessions.json").exists() else {}
-    assert saved == {}  # nothing paired, nothing kept
+    assert not list(cfgdir.glob("sessions*.json"))  # nothing paired, nothing kept
 
 
 def test_the_screenshot_example_runs(tmp_path):

@@ -31,6 +31,7 @@ from websockets.exceptions import ConnectionClosed
 
 from ..errors import ConfigError, LinkError, PortInUseError
 from .net import port_holder
+from .redact import RedactingLogger
 from .trace import TraceWriter
 from ..types import Sample
 from ..config import check_number
@@ -41,6 +42,12 @@ log = logging.getLogger(__name__)
 CLOSE_POLICY = 1008  #: RFC 6455 "policy violation": used to refuse a second phone
 REFUSE_REASON = "another phone is in control of this robot"
 GRACE_REASON = "control is kept for the phone that just dropped"
+
+
+def _ws_logger() -> RedactingLogger:
+    """websockets' own logger, through :func:`teledex_rt.link.redact.redact`: its ``-vv`` lines (the request
+    line, every frame) never carry a pairing token or a session key."""
+    return RedactingLogger(logging.getLogger("websockets.server"))
 
 
 @dataclass(frozen=True)
@@ -70,11 +77,18 @@ class LinkConfig:
             is refused (1008, reason logged with the peer) unless it is in ``takeover``. 0: none.
         takeover: Addresses or networks that may take control during the grace period anyway (the
             operator's explicit permission for a second device).
-        capture: Path of a trace file to write (None: no capture).
+        capture: Path of a trace file to write, a new file: an existing one is refused (TraceError at
+            :meth:`LinkServer.start`), never overwritten; a restarted server appends to the one it
+            created (None: no capture).
         limits: Frame validation limits.
         web: Also serve the browser client (any phone; see :mod:`teledex_rt.link.web`): HTTPS and WSS
             on ``web_port``, paired by a one-time token. The app's plain port keeps working.
-        web_port: TCP port of the browser client, 0..65535 (0: any free port). Default 8889.
+        web_port: TCP port of the browser client, 0..65535 (0: any free port). Default 8889. A page's
+            session key is bound to the bound port: with 0, a restarted server does not admit it again.
+        web_scope: What this server serves (e.g. the controller's or the robot's name), part of the
+            identity a browser's session key is bound to (with the config dir, ``host`` and the bound
+            ``web_port``): a key issued for one scope is refused by a server of another, exactly like
+            an unknown key. Default "" (one scope).
         max_frame_rate: The controlling phone's frames taken per second [Hz], in [30, 2000]. Default 240
             (the app sends 60, a 120 Hz WebXR phone 120). A token bucket holding 0.25 s of it (at least 8
             frames) lets Wi-Fi bunching through; frames beyond it are dropped before they are parsed
@@ -98,6 +112,7 @@ class LinkConfig:
     limits: WireLimits = field(default_factory=WireLimits)
     web: bool = False
     web_port: int = 8889
+    web_scope: str = ""
     max_frame_rate: float = 240.0
 
     def __post_init__(self) -> None:
@@ -113,6 +128,8 @@ class LinkConfig:
         self._addresses("takeover", "192.168.1.23")
         if not isinstance(self.web_port, int) or isinstance(self.web_port, bool) or not 0 <= self.web_port <= 65535:
             raise ConfigError("link.web_port", self.web_port, "an integer in [0, 65535]")
+        if not isinstance(self.web_scope, str):
+            raise ConfigError("link.web_scope", self.web_scope, "a string (what it serves, e.g. a robot's name)")
         if self.web and self.web_port == self.port and self.port != 0:
             raise ConfigError("link.web_port", self.web_port, f"a port other than the app's ({self.port})")
         if self.second_phone not in ("refuse", "observe"):
@@ -278,6 +295,7 @@ class LinkServer:
         self.web_fingerprint = ""  #: SHA-256 of its certificate
         self.pairing = None  #: its :class:`teledex_rt.link.web.Pairing`
         self._capture: TraceWriter | None = None
+        self._captured = False  # config.capture was created by an earlier start (a restart appends to it)
         self._taps: list = []  # objects with frame(t, text, message) and event(t, kind, peer, code=None)
         self.port: int | None = None
         self._networks = self.config.allowed_networks()
@@ -305,12 +323,13 @@ class LinkServer:
             PortInUseError: the port is busy (and ``next_free_port`` is off, or
                 no port up to ``port + 20`` was free). Nobody is killed.
             LinkError: any other failure to bind, or already started.
+            TraceError: ``config.capture`` exists (a first start: the capture is a new file).
         """
         if self.running:
             raise LinkError("the link is already running; call stop() first")
         self._grace = None  # a fresh start keeps no place for a phone of the last run
-        if self.config.capture is not None:
-            self._capture = TraceWriter(self.config.capture)
+        if self.config.capture is not None:  # a new file (an existing one is refused); a restart appends
+            self._capture = TraceWriter(self.config.capture, reopen=self._captured)
         ready = threading.Event()
         failure: list[BaseException] = []
         self._thread = threading.Thread(
@@ -318,15 +337,19 @@ class LinkServer:
         )
         self._thread.start()
         if not ready.wait(timeout):
+            if self._capture is not None:  # this start's capture goes with it (the next start makes it anew)
+                self._capture.close(discard_empty=True)
+                self._capture = None
             raise LinkError(f"the link did not start within {timeout} s")
         if failure:
             self._thread.join(timeout)
             self._thread = None
             if self._capture is not None:
-                self._capture.close()
+                self._capture.close(discard_empty=True)  # a failed first start leaves no capture file
                 self._capture = None
             raise failure[0]
         assert self.port is not None
+        self._captured = self._captured or self._capture is not None
         return self.port
 
     def stop(self, timeout: float = 3.0) -> None:
@@ -519,6 +542,7 @@ class LinkServer:
                     close_timeout=1,
                     ping_interval=cfg.ping_interval,
                     ping_timeout=cfg.ping_timeout,
+                    logger=_ws_logger(),
                 )
             except OSError as exc:
                 if exc.errno != errno.EADDRINUSE:
@@ -537,24 +561,35 @@ class LinkServer:
         from . import web
 
         cfg = self.config
+        self.pairing = None
         directory = web.config_dir()
         ctx, self.web_fingerprint = web.tls_context(directory)
-        self.pairing = web.Pairing(directory)
 
         def refused(why: str) -> None:
             log.warning("refused a browser: %s", why)
             with self._lock:
                 self._refused += 1
 
+        front = web.WebFront(None, refused)  # its pairing once the port is bound (it refuses until then)
         try:
-            return await serve(self._handle, cfg.host, cfg.web_port, ssl=ctx, origins=None,
-                               process_request=self._chain(web.WebFront(self.pairing, refused)), compression=None,
-                               max_size=cfg.limits.max_frame_bytes, max_queue=32, open_timeout=5, close_timeout=1,
-                               ping_interval=cfg.ping_interval, ping_timeout=cfg.ping_timeout)
+            server = await serve(self._handle, cfg.host, cfg.web_port, ssl=ctx, origins=None,
+                                 process_request=self._chain(front), compression=None,
+                                 max_size=cfg.limits.max_frame_bytes, max_queue=32, open_timeout=5, close_timeout=1,
+                                 ping_interval=cfg.ping_interval, ping_timeout=cfg.ping_timeout, logger=_ws_logger())
         except OSError as exc:
             if exc.errno == errno.EADDRINUSE:
                 raise PortInUseError(cfg.host, cfg.web_port, port_holder(cfg.web_port)) from None
             raise LinkError(f"cannot listen on {cfg.host}:{cfg.web_port}: {exc}") from exc
+        # the keys are this server's: bound to its address, its bound port and its scope (no request is
+        # read before this runs: nothing is awaited between the bind and here)
+        port = server.sockets[0].getsockname()[1]
+        try:
+            self.pairing = front.pairing = web.Pairing(directory, web.server_identity(cfg.host, port, cfg.web_scope))
+        except BaseException:
+            server.close()
+            await server.wait_closed()
+            raise
+        return server
 
     def _chain(self, front):
         """The allow-list first, then the web front."""
