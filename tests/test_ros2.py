@@ -87,7 +87,7 @@ def test_run_publishes_its_commands_as_rmw_zenoh_topics(tmp_path):
     frames = [(k / 60, app_frame(R, [0, 0.04 * min(1.0, max(0, k - 40) / 60), 0], button=k >= 20)) for k in range(200)]
     write_trace(frames, trace)
     z = free_port()
-    sub = open_session(connect=(f"tcp/127.0.0.1:{z}",), multicast=False)
+    sub = open_session(connect=(f"tcp/127.0.0.1:{z}",))
     got = {"cmd": [], "pose": [], "status": []}
 
     def keep(name):
@@ -100,7 +100,7 @@ def test_run_publishes_its_commands_as_rmw_zenoh_topics(tmp_path):
     t0 = time.time_ns()
     r = subprocess.run(CLI + ["run", "--robot", "xarm7", "--driver", "sim", "--trace", str(trace), "--out", str(ticks),
                               "--ros2", "rmw", "--ros2-rate", "500", "--zenoh-listen", f"tcp/127.0.0.1:{z}",
-                              "--no-multicast", "--quiet", "--no-qr", "--link-port", str(free_port())],
+                              "--quiet", "--no-qr", "--link-port", str(free_port())],
                        capture_output=True, text=True, timeout=120, env=dict(os.environ, MUJOCO_GL="egl"))
     time.sleep(0.3)
     for s in subs:
@@ -140,7 +140,7 @@ def test_bridge_keys_are_the_topic_names_and_nothing_unsafe_is_sent():
     published; names and rates are checked with the field named."""
     from teledex_rt.pipeline import Status, Tick
 
-    s = open_session(multicast=False)
+    s = open_session()
     got = []
     sub = s.declare_subscriber("lab/arm2/joint_command", lambda x: got.append((bytes(x.payload.to_bytes()), x.attachment)))
     pub = Ros2Publisher(s, "/lab/arm2", ["a", "b"], "base", mode="bridge", rate=1000)

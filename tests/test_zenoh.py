@@ -18,15 +18,24 @@ pytest.importorskip("zenoh")
 
 from conftest import connect_phone, free_port  # noqa: E402
 from teledex_rt.link.phone import app_frame  # noqa: E402
-from teledex_rt.link.zbus import ZenohFeed, ZenohPublisher, open_session  # noqa: E402
 from teledex_rt.link.wire import Sample  # noqa: E402
+from teledex_rt.link.zauth import ZenohSecret  # noqa: E402
+from teledex_rt.link.zbus import ZenohFeed, ZenohPublisher, open_session  # noqa: E402
 
 CLI = [sys.executable, "-m", "teledex_rt.cli"]
+SECRET = ZenohSecret.generate()  #: the in-process tests' pairing secret
+
+
+@pytest.fixture(autouse=True)
+def _own_config(tmp_path, monkeypatch):
+    """Each test's own config dir: the pairing secrets `serve --zenoh` makes (and its followers read) are the
+    test's, never the user's."""
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
 
 
 def serve(prefix: str, port: int, zport: int) -> subprocess.Popen:
     return subprocess.Popen(CLI + ["serve", "--host", "127.0.0.1", "--port", str(port), "--no-qr", "--zenoh", prefix,
-                                   "--zenoh-listen", f"tcp/127.0.0.1:{zport}", "--no-multicast"],
+                                   "--zenoh-listen", f"tcp/127.0.0.1:{zport}"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -55,10 +64,26 @@ class Output:
             ok = self._new.wait_for(lambda: any(text in x for x in self.lines), timeout)
         assert ok, f"no {text!r} in {timeout} s:\n" + "".join(self.lines)
 
+    def count(self, *parts: str) -> int:
+        """Lines so far that hold every one of ``parts``."""
+        with self._new:
+            return sum(all(p in x for p in parts) for x in self.lines)
+
     def text(self) -> str:
         for th in self._threads:
             th.join(5.0)
         return "".join(self.lines)
+
+
+def stream_until(phone, output: Output, prefix: str, times: int = 1, button: bool = False,
+                 timeout: float = 60.0) -> None:
+    """The phone streams (still, ``button`` as given) until the follower logs (``-v``) that it follows a
+    server on ``prefix`` for the ``times``-th time: it is up, has dated the server's clock and takes its
+    lines, however slow the machine."""
+    t_end = time.monotonic() + timeout
+    while output.count("following server", f"on {prefix}") < times:
+        assert time.monotonic() < t_end, "the follower never followed:\n" + "".join(output.lines)
+        phone.play([app_frame(np.eye(3), [0, 0, 0], button=button)] * 6)
 
 
 
@@ -70,14 +95,15 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
     out = tmp_path / "ticks.jsonl"
     server = serve(prefix, port, zport)
     ctrl = subprocess.Popen(CLI + ["run", "--robot", "xarm7", "--driver", "sim", "--source", f"zenoh:{prefix}",
-                                   "--zenoh-connect", f"tcp/127.0.0.1:{zport}", "--no-multicast",
+                                   "--zenoh-connect", f"tcp/127.0.0.1:{zport}",
                                    "--out", str(out), "-v", "--quiet", "--no-qr", "--link-port", str(free_port())],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, MUJOCO_GL="egl"))
+    output = Output(ctrl)
     R = np.eye(3)
     try:
         phone = connect_phone(port, server)
-        time.sleep(1.5)  # the controller's clock estimate
+        stream_until(phone, output, prefix)  # the controller is up and follows the server
         phone.play([app_frame(R, [0, 0, 0])] * 20)
         phone.play([app_frame(R, [0, 0.05 * min(1.0, i / 60), 0], button=True) for i in range(150)])
         server.send_signal(signal.SIGKILL)  # the phone's machine dies mid-stream
@@ -88,8 +114,9 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
         server = serve(prefix, port, zport)  # it comes back
         phone = connect_phone(port, server)
         # the controller dates the new server's clock, and follows it only once the first server has been
-        # silent for the feed's 3 s grace: the released frames must come after both
-        time.sleep(max(1.5, t_kill + 3.5 - time.monotonic()))
+        # silent for the feed's 3 s grace: the released frames must come after both (the button held from
+        # the new phone's first frame)
+        stream_until(phone, output, prefix, times=2, button=True)
         t_new = time.monotonic()
         phone.play([app_frame(R, [0, 0, 0], button=True)] * 30)  # its button held from the start: no start
         t_release = time.monotonic()
@@ -98,10 +125,11 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
         phone.close()
         time.sleep(0.5)
         ctrl.send_signal(signal.SIGINT)  # the run ends when the script is done, however slow the machine
-        _, err = ctrl.communicate(timeout=30)
+        ctrl.wait(timeout=30)
     finally:
         ctrl.kill()
         server.kill()
+    err = output.text()
     assert ctrl.returncode == 0, err
     ticks = [json.loads(x) for x in out.read_text().splitlines()]
     t = np.array([x["t"] for x in ticks])
@@ -142,8 +170,8 @@ class _Link:
 
 def _sessions():
     zport = free_port()
-    a = open_session(listen=(f"tcp/127.0.0.1:{zport}",), multicast=False)
-    b = open_session(connect=(f"tcp/127.0.0.1:{zport}",), multicast=False)
+    a = open_session(listen=(f"tcp/127.0.0.1:{zport}",))
+    b = open_session(connect=(f"tcp/127.0.0.1:{zport}",))
     return a, b
 
 
@@ -167,8 +195,8 @@ def test_the_consumer_judges_age_on_its_own_clock_and_follows_one_server():
     a, b = _sessions()
     try:
         skewed = _Link(skew=100.0)  # the phone server's clock is 100 s off ours
-        pub = ZenohPublisher(a, "teledex/r", skewed)
-        feed = ZenohFeed(b, "teledex/r")
+        pub = ZenohPublisher(a, "teledex/r", skewed, SECRET)
+        feed = ZenohFeed(b, "teledex/r", SECRET)
         t_end = time.monotonic() + 5
         while feed.offset is None and time.monotonic() < t_end:
             time.sleep(0.05)
@@ -181,7 +209,7 @@ def test_the_consumer_judges_age_on_its_own_clock_and_follows_one_server():
         assert abs(got[0].t - time.monotonic()) < 1.2  # stamped on our clock
         assert got[0].t - got[1].t == pytest.approx(0.5, abs=0.05)
         # a second server on the same key is ignored while the first is alive
-        other = ZenohPublisher(a, "teledex/r", _Link())
+        other = ZenohPublisher(a, "teledex/r", _Link(), SECRET)
         _frame(other, skewed, 0.5)
         _frame(pub, skewed, 0.03)
         got = _samples(feed, 0.5)
@@ -189,7 +217,7 @@ def test_the_consumer_judges_age_on_its_own_clock_and_follows_one_server():
         assert any("second server" in k for k in feed.drops.snapshot())
         # the haptics flow back to the phone's server; a hostile request is dropped and counted
         feed.vibrate(0.2, 1.0, 0.5)
-        b.declare_publisher("teledex/r/haptics").put(b'{"v": 1, "duration": 99}')
+        b.declare_publisher("teledex/r/haptics").put(b'{"v": 2, "duration": 99}')  # not sealed
         time.sleep(0.5)
         assert skewed.vibrations == [(0.2, 1.0, 0.5)] and pub.haptics_dropped == 1
         feed.close()
@@ -218,9 +246,9 @@ def test_a_restarted_server_is_a_new_phone_even_when_its_connect_is_lost():
 
     try:
         l1, l2 = _Link(), _Link(skew=50.0)
-        old = ZenohPublisher(a, "teledex/n", l1)
-        feed = ZenohFeed(b, "teledex/n", grace=0.5)
-        new = ZenohPublisher(a, "teledex/n", l2)
+        old = ZenohPublisher(a, "teledex/n", l1, SECRET)
+        feed = ZenohFeed(b, "teledex/n", SECRET, grace=0.5)
+        new = ZenohPublisher(a, "teledex/n", l2, SECRET)
         t_end = time.monotonic() + 5
         while len(feed._probes) < 2 and time.monotonic() < t_end:  # both servers' clocks dated
             time.sleep(0.05)
@@ -261,19 +289,24 @@ def test_garbage_on_the_key_is_dropped_and_counted():
     a, b = _sessions()
     try:
         link = _Link()
-        pub = ZenohPublisher(a, "teledex/g", link)
-        feed = ZenohFeed(b, "teledex/g")
+        pub = ZenohPublisher(a, "teledex/g", link, SECRET)
+        feed = ZenohFeed(b, "teledex/g", SECRET)
         t_end = time.monotonic() + 5
         while feed.offset is None and time.monotonic() < t_end:
             time.sleep(0.05)
         raw = a.declare_publisher("teledex/g/phone")
-        for payload in (b"\xff\xfe", b"[1, 2]", b'{"v": 2, "t": 1}', b'{"v": 1, "t": 1, "src": "x", "seq": 1, '
-                        b'"msg": {"position": [NaN, 0, 0]}}', b"{" * 5000):
-            raw.put(payload)
+        garbage = (b"\xff\xfe", b"[1, 2]", b'{"v": 1, "t": 1}', b'{"v": 2, "t": 1, "src": "x", "seq": 1, '
+                   b'"msg": {"position": [NaN, 0, 0]}}', b"{" * 5000)
+        for payload in garbage:
+            raw.put(payload)  # a stranger's: not even decoded
+            raw.put(SECRET.seal("teledex/g/phone", payload))  # sealed (a paired server gone wrong): decoded, refused
+        raw.put(SECRET.seal("teledex/other/phone", b'{"v": 2, "t": 1, "src": "x", "seq": 1}'))  # another key's seal
         _frame(pub, link, 0.01)
         got = _samples(feed)
         assert len(got) == 1  # the real frame only; nothing crashed
-        assert sum(feed.drops.snapshot().values()) >= 5
+        drops = feed.drops.snapshot()
+        assert drops.get("zenoh: not authenticated") == len(garbage) + 1, drops
+        assert sum(drops.values()) >= 2 * len(garbage) + 1, drops
         feed.close()
         pub.close()
     finally:
@@ -290,15 +323,14 @@ def test_the_recorder_on_its_own_process_records_what_a_local_recording_would(tm
     out = tmp_path / "demos.hdf5"
     server = serve(prefix, port, zport)
     rec = subprocess.Popen(CLI + ["record", "--robot", "xarm7", "--source", f"zenoh:{prefix}", "--zenoh-connect",
-                                  f"tcp/127.0.0.1:{zport}", "--no-multicast", "--out", str(out), "--duration", "6",
+                                  f"tcp/127.0.0.1:{zport}", "--out", str(out), "--duration", "6", "-v",
                                   "--no-qr", "--port", str(free_port())],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, MUJOCO_GL="egl"))
     R = np.eye(3)
     output = Output(rec)
     try:
         phone = connect_phone(port, server)
-        output.wait_for("following Zenoh")  # the recorder is up (however slow the machine) ...
-        time.sleep(1.0)  # ... and has the server's clock
+        stream_until(phone, output, prefix)  # the recorder is up and follows the server
         phone.play([app_frame(R, [0, 0, 0])] * 20)
         phone.play([app_frame(R, [0, 0.04 * min(1.0, i / 60), 0], button=True, button_secondary=(i < 10))
                     for i in range(120)])  # the secondary button starts an episode
@@ -325,14 +357,13 @@ def test_sim_follows_a_phone_served_on_another_process():
     env = dict(os.environ, MUJOCO_GL="egl")
     env.pop("DISPLAY", None)
     sim = subprocess.Popen(CLI + ["sim", "--robot", "xarm7", "--headless", "--source", f"zenoh:{prefix}", "--zenoh-connect",
-                                  f"tcp/127.0.0.1:{zport}", "--no-multicast", "--duration", "6", "--no-qr",
+                                  f"tcp/127.0.0.1:{zport}", "--duration", "6", "--no-qr", "-v",
                                   "--port", str(free_port())],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     output = Output(sim)
     try:
         phone = connect_phone(port, server)
-        output.wait_for("following Zenoh")  # the simulator is up ...
-        time.sleep(1.0)  # ... and has the server's clock
+        stream_until(phone, output, prefix)  # the simulator is up and follows the server
         R = np.eye(3)
         phone.play([app_frame(R, [0, 0, 0])] * 20)
         phone.play([app_frame(R, [0, 0.05 * min(1.0, i / 60), 0], button=True) for i in range(150)])
@@ -360,7 +391,7 @@ def test_one_recorder_records_two_robots_into_one_dataset(tmp_path):
     rec = subprocess.Popen(CLI + ["record", "--source", "zenoh:teledex/lab/arm1", "--robot", "xarm7",
                                   "--source", "zenoh:teledex/lab/arm2", "--robot", "so100",
                                   "--zenoh-connect", f"tcp/127.0.0.1:{z1}", "--zenoh-connect", f"tcp/127.0.0.1:{z2}",
-                                  "--no-multicast", "--out", str(out), "--duration", "9", "--task", "pick"],
+                                  "--out", str(out), "--duration", "9", "--task", "pick", "-v"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, MUJOCO_GL="egl"))
     R = np.eye(3)
 
@@ -374,8 +405,8 @@ def test_one_recorder_records_two_robots_into_one_dataset(tmp_path):
     output = Output(rec)
     try:
         a, b = connect_phone(p1, s1), connect_phone(p2, s2)
-        output.wait_for("recording 2 robots")  # the recorder is up ...
-        time.sleep(1.0)  # ... and has both servers' clocks
+        stream_until(a, output, "teledex/lab/arm1")  # the recorder is up and follows both servers
+        stream_until(b, output, "teledex/lab/arm2")
         demo(a, 0.04)  # arm1's operator moves up 4 cm ...
         time.sleep(0.3)
         b.play([app_frame(R, [0, 0, 0])] * 5)

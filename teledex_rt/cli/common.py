@@ -17,9 +17,15 @@ log = logging.getLogger("teledex_rt.cli")
 
 
 def setup_logging(verbose: int) -> None:
-    """``-v``: INFO, ``-vv``: DEBUG (websockets' own debug lines only at ``-vv``)."""
+    """``-v``: INFO, ``-vv``: DEBUG (websockets' own debug lines only at ``-vv``). Every handler redacts
+    pairing tokens and session keys (:class:`teledex_rt.link.redact.SecretFilter`), at any verbosity."""
+    from ..link.redact import SecretFilter
+
     level = logging.WARNING - 10 * min(verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    for handler in logging.getLogger().handlers:
+        if not any(isinstance(f, SecretFilter) for f in handler.filters):
+            handler.addFilter(SecretFilter())
     if verbose < 2:
         logging.getLogger("websockets").setLevel(logging.WARNING)
 
@@ -47,7 +53,9 @@ def link_args(p: argparse.ArgumentParser, host_flag: str = "--host", port_flag: 
 
 def live_args(p: argparse.ArgumentParser) -> None:
     """What every live command takes beside the link: ``--capture``, ``--no-qr``, ``--duration``."""
-    p.add_argument("--capture", metavar="FILE.jsonl", help="also write the raw phone stream to a trace (a new file)")
+    p.add_argument("--capture", metavar="FILE.jsonl",
+                   help="also write the raw phone stream to a trace: a new file (an existing one is refused "
+                        "before anything starts, never overwritten or appended to)")
     p.add_argument("--no-qr", action="store_true", help="print the address only, no QR code")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
 
@@ -59,32 +67,70 @@ def link_config(args: argparse.Namespace, host: str, stale_after: float, capture
     return LinkConfig(host=host, port=args.port, stale_after=stale_after, second_phone=args.second_phone,
                       allow=tuple(args.allow), next_free_port=args.next_free_port, capture=capture,
                       reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover), web=args.web,
-                      web_port=args.web_port, max_frame_rate=args.max_frame_rate)
+                      web_port=args.web_port, max_frame_rate=args.max_frame_rate,
+                      web_scope=getattr(args, "robot", None) or "")  # a browser's key opens this robot's server only
 
 
 def source_prefix(args: argparse.Namespace) -> str:
-    """``--source``: "" for this machine's link, else the Zenoh prefix of ``zenoh:PREFIX``."""
+    """``--source``: "" for this machine's link, else the Zenoh prefix of ``zenoh:PREFIX`` (checked: a plain
+    prefix, before anything is opened or written)."""
     if args.source == "link":
         return ""
     if args.source.startswith("zenoh:") and len(args.source) > len("zenoh:"):
-        return args.source[len("zenoh:"):]
+        from ..link.zauth import check_prefix
+
+        return check_prefix(args.source[len("zenoh:"):], "--source")
     raise ConfigError("--source", args.source, "link, or zenoh:PREFIX (the prefix a `serve --zenoh` publishes)")
 
 
 def zenoh_args(p: argparse.ArgumentParser) -> None:
-    """Zenoh's endpoint options; :func:`zenoh_session` reads them."""
+    """Zenoh's options; :func:`zenoh_session` and :func:`zenoh_secret` read them."""
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh peer to connect to, e.g. tcp/192.168.1.5:7447 (repeatable)")
     p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
-                   help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
-    p.add_argument("--no-multicast", action="store_true", help="Zenoh: explicit endpoints only (no LAN scouting)")
+                   help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; `serve --zenoh` "
+                        "listens on tcp/0.0.0.0:7447 when no endpoint or config is given)")
+    p.add_argument("--zenoh-scout", action="store_true",
+                   help="Zenoh: also find peers by multicast scouting on the LAN (off by default: with it on, "
+                        "a stranger on the LAN finds the stream without knowing an address)")
+    p.add_argument("--zenoh-secret", metavar="PATH",
+                   help="the robot's pairing secret: the file `serve --zenoh PREFIX` made (copy it to each "
+                        "follower, mode 0600), or a folder of them (default ~/.config/teledex-rt/zenoh/)")
+    p.add_argument("--zenoh-config", metavar="FILE.json5",
+                   help="a Zenoh config file as the base of the session: TLS / mTLS endpoints, user-password "
+                        "authentication, access control (docs/security.md)")
+    p.add_argument("--no-multicast", action="store_true", help=argparse.SUPPRESS)  # the default now; kept
 
 
-def zenoh_session(args: argparse.Namespace):
-    """An open Zenoh session of :func:`zenoh_args`' options (the caller closes it)."""
-    from ..link.zbus import open_session
+def zenoh_session(args: argparse.Namespace, serve: bool = False):
+    """An open Zenoh session of :func:`zenoh_args`' options (the caller closes it). A follower (``serve``
+    False) must be told where the server is: an endpoint, scouting, or a config file.
 
-    return open_session(tuple(args.zenoh_connect), tuple(args.zenoh_listen), multicast=not args.no_multicast)
+    Raises:
+        ConfigError: no way to find the server, or Zenoh refuses an endpoint or the config (one line).
+    """
+    from ..link.zbus import DEFAULT_LISTEN, open_session
+
+    connect, listen = tuple(args.zenoh_connect), tuple(args.zenoh_listen)
+    if not (connect or listen or args.zenoh_scout or args.zenoh_config):
+        if not serve:
+            raise ConfigError("--zenoh-connect", "none", "the `serve --zenoh` machine's endpoint (e.g. "
+                              "tcp/192.168.1.5:7447), or --zenoh-scout to find it by multicast, or --zenoh-config")
+        listen = (DEFAULT_LISTEN,)
+    return open_session(connect, listen, scout=args.zenoh_scout, config_file=args.zenoh_config)
+
+
+def zenoh_secret(args: argparse.Namespace, prefix: str, serve: bool = False):
+    """The pairing secret of ``prefix``: made on the server's first start (``serve``), read on a follower."""
+    from ..link.zauth import ZenohSecret, secret_file
+
+    path = secret_file(prefix, args.zenoh_secret)
+    if serve:
+        secret, made = ZenohSecret.create_or_load(path)
+        log.info("zenoh: %s the pairing secret %s (fingerprint %s)", "made" if made else "using", path,
+                 secret.fingerprint)
+        return secret
+    return ZenohSecret.load(path)
 
 
 def pipeline_args(p: argparse.ArgumentParser) -> None:
@@ -209,9 +255,10 @@ class PhoneSource:
         """The stream a ``serve --zenoh PREFIX`` publishes (into ``sink`` when given, e.g. a recording feed)."""
         from ..link.zbus import ZenohFeed
 
+        secret = zenoh_secret(args, prefix)  # before the session: a missing secret opens nothing
         session = zenoh_session(args)
         try:
-            zfeed = ZenohFeed(session, prefix, clock=time.monotonic, sink=sink)
+            zfeed = ZenohFeed(session, prefix, secret, clock=time.monotonic, sink=sink)
         except BaseException:
             session.close()
             raise

@@ -8,10 +8,19 @@ import sys
 import threading
 import time
 
-from .common import link_args, link_config, live_args, web_text, zenoh_args, zenoh_session
+from ..paths import out_file
+from .common import link_args, link_config, live_args, web_text, zenoh_args, zenoh_secret, zenoh_session
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    if args.capture:  # refused before anything starts (the link opens it exclusively: a race is refused too)
+        out_file("--capture", args.capture, what="traces")
+    secret = None
+    if args.zenoh:
+        from ..link.zauth import check_prefix
+
+        check_prefix(args.zenoh, "--zenoh")
+        secret = zenoh_secret(args, args.zenoh, serve=True)
     from ..link.net import pairing_address
     from ..link.server import LinkServer
     from ..session import pairing_text
@@ -22,8 +31,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.zenoh:
         from ..link.zbus import ZenohPublisher
 
-        session = zenoh_session(args)
-        pub = ZenohPublisher(session, args.zenoh, link)
+        session = zenoh_session(args, serve=True)
+        pub = ZenohPublisher(session, args.zenoh, link, secret)
         link.add_tap(pub)
     try:
         port = link.start()
@@ -40,7 +49,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         out.write(web_text(link, args.host))
     if args.zenoh:
         out.write(f"publishing the phone on Zenoh: {args.zenoh}/phone (clock: {args.zenoh}/clock, "
-                  f"haptics from {args.zenoh}/haptics)\n")
+                  f"haptics from {args.zenoh}/haptics), sealed with the pairing secret {secret.path} "
+                  f"(fingerprint {secret.fingerprint}): copy it to each follower (--zenoh-secret, mode 0600)\n")
     if args.capture:
         out.write(f"capturing the raw stream to {args.capture}\n")
     out.flush()
@@ -68,6 +78,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
             session.close()
         st = link.status()
         out.write(("\n" if tty else "") + f"stopped. {st.accepted} frames taken, drops: {st.drops or 'none'}\n")
+        if pub is not None:
+            out.write(f"zenoh requests refused: {pub.drops.snapshot() or 'none'}\n")
         out.flush()
     return 0
 
@@ -102,7 +114,8 @@ def add_parsers(sub) -> None:
     live_args(s)
     s.add_argument("--status-every", type=float, default=5.0, help="status period [s] when not on a terminal")
     s.add_argument("--zenoh", metavar="PREFIX", default="",
-                   help="also publish the phone's stream on Zenoh under PREFIX (e.g. teledex/arm1)")
+                   help="also publish the phone's stream on Zenoh under PREFIX (e.g. teledex/arm1), sealed with the "
+                        "robot's pairing secret (made on the first start; docs/security.md)")
     zenoh_args(s)
     s.set_defaults(func=cmd_serve)
 

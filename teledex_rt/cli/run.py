@@ -27,7 +27,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..paths import out_file
 from .common import (PhoneSource, build_pipeline, check_start, link_args, link_config, live_args, make_robot,
-                     source_prefix, zenoh_args, zenoh_session)
+                     source_prefix, zenoh_args, zenoh_secret, zenoh_session)
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +40,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from ..loop import ControlLoop, TraceFeed
     from ..robot.render import headless_gl
 
+    if args.out:  # refused before anything loads or connects (never overwritten)
+        out_file("--out", args.out, what="ticks")
+    if args.capture:
+        out_file("--capture", args.capture, what="traces")
     headless_gl()
     pipe = build_pipeline(args)
     robot = make_robot(args, pipe)
@@ -87,6 +91,8 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"{st['period_max_s'] * 1e3:.3f} ms; {c.samples} samples, engaged {c.engagements}x, holds {c.holds_text()};"
           f" robot faults {st['faults']}, recovered {st['recoveries']}, rate-limited commands {st['limited']}",
           flush=True)
+    if src.zfeed is not None:  # what the network sent that was not followed (strangers, replays, floods)
+        print(f"zenoh lines dropped: {src.zfeed.drops.snapshot() or 'none'}", flush=True)
     return 0
 
 
@@ -97,6 +103,10 @@ def _check_run_args(args: argparse.Namespace, pipe, robot, prefix: str) -> str |
                                              f"{pipe.config.name}: set rate = {robot.rate:g})")
     if args.trace and prefix:
         raise ConfigError("--trace", args.trace, "without --source (a trace is the stream; so is the Zenoh source)")
+    if prefix:  # the pairing secret and a way to the server, before a robot is connected
+        zenoh_secret(args, prefix)
+        if not (args.zenoh_connect or args.zenoh_listen or args.zenoh_scout or args.zenoh_config):
+            zenoh_session(args)  # raises the one-line error naming --zenoh-connect
     if not args.ros2:
         return None
     from ..link.ros2 import check_namespace, type_store

@@ -94,6 +94,10 @@ def cmd_record(args: argparse.Namespace) -> int:
     """Record episodes: live from the phone, or offline ``--from-trace`` on trace time."""
     from ..robot.render import headless_gl
 
+    if args.capture:  # refused before the recording file is opened (never overwritten)
+        from ..paths import out_file
+
+        out_file("--capture", args.capture, what="traces")
     headless_gl()
     script = _parse_script(args.actions)
     sources, robots = args.source or ["link"], args.robot or ["xarm7"]
@@ -140,9 +144,15 @@ def _record_live(args: argparse.Namespace, script) -> int:
     from .session import Recorder, RecordingFeed, RecordingLinkServer
 
     prefix = source_prefix(args)
+    if prefix:  # the pairing secret and a way to the server, before the recording is opened
+        from ..cli.common import zenoh_secret, zenoh_session
+
+        zenoh_secret(args, prefix)
+        if not (args.zenoh_connect or args.zenoh_listen or args.zenoh_scout or args.zenoh_config):
+            zenoh_session(args)  # raises the one-line error naming --zenoh-connect
     pipe, settings, robot, cameras, demo = _build(args, live=True)
-    feed = RecordingFeed(capture=args.capture)
     try:
+        feed = RecordingFeed(capture=args.capture)  # inside: a refused capture closes the recording too
         if prefix:  # the phone's server is elsewhere: its stream over Zenoh
             src = PhoneSource.from_zenoh(args, prefix, sink=feed)
             vibrate = src.zfeed.vibrate
@@ -241,7 +251,7 @@ def _stations_args(args: argparse.Namespace, sources: list[str], robots: list[st
     return prefixes, robots, names
 
 
-def _build_stations(args: argparse.Namespace, stations_args, zsession, script):
+def _build_stations(args: argparse.Namespace, stations_args, zsession, secrets, script):
     """One station per robot (pipeline, MuJoCo robot, Zenoh feed, recorder, control loop) in one shared
     file; on any failure, everything built so far is closed again. Returns (stations, the file)."""
     import time
@@ -262,7 +272,7 @@ def _build_stations(args: argparse.Namespace, stations_args, zsession, script):
             feed = RecordingFeed()
             st = dict(name=name, prefix=prefix, pipe=pipe, robot=robot, feed=feed, error=None)
             stations.append(st)
-            st["zfeed"] = ZenohFeed(zsession, prefix, sink=feed)
+            st["zfeed"] = ZenohFeed(zsession, prefix, secrets[prefix], sink=feed)
             now = time.monotonic()
             st["rec"] = Recorder(pipe, robot, ch, settings, task=args.task, vibrate=st["zfeed"].vibrate,
                                  cameras=cameras, script=[(t + now, x) for t, x in script],
@@ -288,11 +298,12 @@ def _record_robots(args: argparse.Namespace, sources: list[str], robots: list[st
     name (``robot_name``, ``mask/<name>``)."""
     import threading
 
-    from ..cli.common import zenoh_session
+    from ..cli.common import zenoh_secret, zenoh_session
 
     prefixes, robots, names = _stations_args(args, sources, robots)
+    secrets = {p: zenoh_secret(args, p) for p in prefixes}  # each robot's own pairing secret, before the file
     zsession = zenoh_session(args)
-    stations, demo = _build_stations(args, zip(sources, prefixes, robots, names), zsession, script)
+    stations, demo = _build_stations(args, zip(sources, prefixes, robots, names), zsession, secrets, script)
     for st in stations:
         _say(f"{st['name']}: {st['pipe'].config.name} following Zenoh {st['prefix']}/phone")
     _say(f"recording {len(stations)} robots to {args.out}; task: {args.task or '-'}; engage: "
