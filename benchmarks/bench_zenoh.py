@@ -6,8 +6,9 @@ Per frame: link arrival -> sample available to a local listener (the loopback li
 run's anchor) and -> sample available from the ZenohFeed on the other session (seal checked, re-validated,
 re-dated on the consumer's clock). Both on this machine's monotonic clock. Reported: median / p99 / max [us]
 of each and of the difference (the hop), in two phases of the same run: quiet, and while a third session
-(a stranger without the secret, connected to both) floods the keys: 300 000-landmark messages (6 MB, over
-Zenoh's receive limit) at 2 Hz, 100 KB junk at 100 Hz and forged lines at 1 kHz. Beside it a 500 Hz
+(a stranger without the secret, its own process, connected to both) floods the keys: 300 000-landmark
+messages (6 MB) and 1 MB ``raw`` lines (both over Zenoh's receive limit) at 2 Hz each, 100 KB junk at 100 Hz
+and forged lines at 1 kHz. Beside it a 500 Hz
 "control loop" thread in the consumer's process (``sleep`` 2 ms, as a loop would wait) reports its period
 (median / p99 / max [ms]): a stall of the consumer's process (a payload decoded under the GIL) shows there.
 
@@ -58,7 +59,8 @@ forged = ZenohSecret.generate()
 huge = json.dumps({"v": 2, "t": 0.0, "src": "x", "seq": 1, "msg": dict(
     app_frame(np.eye(3), [0, 0.1, 0], button=True), world_landmarks=[[0.01, 0.02, 0.03]] * 300_000)}).encode()
 junk = np.random.default_rng(0).bytes(100_000)
-sent = {"huge": 0, "junk": 0, "forged": 0}
+raw = json.dumps({"v": 2, "t": 0.0, "src": "x", "seq": 2, "raw": "x" * 1_000_000}).encode()
+sent = {"huge": 0, "raw_1MB": 0, "junk": 0, "forged": 0}
 print("ready", flush=True)
 sys.stdin.readline()  # go
 k = 0
@@ -75,6 +77,9 @@ while not select.select([sys.stdin], [], [], 0)[0]:  # until told to stop
     if k % 500 == 0:
         pub.put(huge)
         sent["huge"] += 1
+    if k % 500 == 250:
+        pub.put(raw)
+        sent["raw_1MB"] += 1
     time.sleep(0.001)
 s.close()
 print(json.dumps(sent), flush=True)
@@ -120,13 +125,18 @@ def run(quick: bool = False) -> dict:
                     if hasattr(it, "seq"):
                         remote.append((float(it.position[0]), it.t, now))
 
+    loop_on = threading.Event()  # the 500 Hz thread runs in the phases that measure it
+
     def ticker():
-        last = time.monotonic()
         while not stop.is_set():
-            time.sleep(0.002)
-            now = time.monotonic()
-            periods.append((now, now - last))
-            last = now
+            if not loop_on.wait(0.05):
+                continue
+            last = time.monotonic()
+            while loop_on.is_set() and not stop.is_set():
+                time.sleep(0.002)
+                now = time.monotonic()
+                periods.append((now, now - last))
+                last = now
 
     threads = [threading.Thread(target=consume, daemon=True), threading.Thread(target=ticker, daemon=True)]
     for th in threads:
@@ -135,9 +145,10 @@ def run(quick: bool = False) -> dict:
     while feed.offset is None and time.monotonic() < t_end:
         time.sleep(0.05)
     phases = {}
-    for name in ("quiet", "flood"):
+    for name in ("quiet", "quiet, 500 Hz thread", "flood, 500 Hz thread"):
         sent, flooder = {}, None
-        if name == "flood":  # the stranger: its own process (its own work never stalls ours)
+        (loop_on.set if "500 Hz" in name else loop_on.clear)()
+        if name.startswith("flood"):  # the stranger: its own process (its own work never stalls ours)
             flooder = subprocess.Popen([sys.executable, "-c", _STRANGER, "teledex/bench", f"tcp/127.0.0.1:{za}",
                                         f"tcp/127.0.0.1:{zb}"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                        text=True)
@@ -173,13 +184,14 @@ def run(quick: bool = False) -> dict:
         lo, zr = _stats(lat_local), _stats(lat_remote)
         hop = {k: zr[k] - lo[k] for k in ("median", "p99")}
         per = np.array([dt for t, dt in periods if p0 <= t <= p1]) * 1e3
-        tick = {"median": float(np.median(per)), "p99": float(np.percentile(per, 99)), "max": float(per.max())}
+        tick = ({"median": float(np.median(per)), "p99": float(np.percentile(per, 99)), "max": float(per.max())}
+                if per.size else None)
         results.append({"phase": name, "local_us": lo, "zenoh_us": zr, "hop_us": hop, "tick_ms": tick, "sent": sent})
         rows.append(f"| {name}{' (' + ', '.join(f'{v} {k}' for k, v in sent.items()) + ')' if sent else ''} | "
                     f"{lo['n']} / {zr['n']} | {lo['median']:.0f} / {lo['p99']:.0f} | {zr['median']:.0f} / "
                     f"{zr['p99']:.0f} / {zr['max']:.0f} | {hop['median']:.0f} / {hop['p99']:.0f} | "
-                    f"{tick['median']:.2f} / {tick['p99']:.2f} / {tick['max']:.2f} |")
-    q, f = results
+                    + (f"{tick['median']:.2f} / {tick['p99']:.2f} / {tick['max']:.2f} |" if tick else "- |"))
+    q, ql, f = results
     table = "\n".join([
         "| phase (60 Hz app frames, loopback) | frames local / over Zenoh | local listener: median / p99 [us] | "
         "ZenohFeed (one hop): median / p99 / max [us] | the hop: median / p99 [us] | 500 Hz thread's period: "
@@ -192,8 +204,10 @@ def run(quick: bool = False) -> dict:
             "headline": {"zenoh_hop_median_us": q["hop_us"]["median"], "zenoh_hop_p99_us": q["hop_us"]["p99"],
                          "zenoh_flood_hop_median_us": f["hop_us"]["median"],
                          "zenoh_flood_hop_p99_us": f["hop_us"]["p99"],
+                         "zenoh_quiet_tick_max_ms": ql["tick_ms"]["max"],
                          "zenoh_flood_tick_max_ms": f["tick_ms"]["max"],
-                         "zenoh_flood_tick_p99_ratio": f["tick_ms"]["p99"] / q["tick_ms"]["p99"]}}
+                         "zenoh_flood_tick_p99_ratio": f["tick_ms"]["p99"] / ql["tick_ms"]["p99"]},
+            "ratios": {"zenoh_flood_hop_p99": f["hop_us"]["p99"] / ql["hop_us"]["p99"]}}
 
 
 if __name__ == "__main__":

@@ -186,9 +186,16 @@ def _play(pub: ZenohPublisher, link: _Link, n: int, button: bool) -> None:
         time.sleep(1 / 60)
 
 
-def _samples(feed: ZenohFeed, timeout: float = 1.0) -> list:
-    time.sleep(timeout)
-    return [x for x in feed.drain() if isinstance(x, Sample)]
+def _samples(feed: ZenohFeed, n: int, timeout: float = 30.0) -> list:
+    """The next ``n`` samples the feed delivers (waiting for them, however slow the machine), and any that
+    came with them."""
+    got: list = []
+    t_end = time.monotonic() + timeout
+    while len(got) < n:
+        assert time.monotonic() < t_end, f"only {len(got)} of {n} samples; drops {feed.drops.snapshot()}"
+        feed.wait(0.05)
+        got += [x for x in feed.drain() if isinstance(x, Sample)]
+    return got
 
 
 def test_the_consumer_judges_age_on_its_own_clock_and_follows_one_server():
@@ -204,7 +211,7 @@ def test_the_consumer_judges_age_on_its_own_clock_and_follows_one_server():
         pub.event(skewed.now(), "connect", "10.0.0.9:5000")
         _frame(pub, skewed, 0.01)
         _frame(pub, skewed, 0.02, age=0.5)  # a frame that took 0.5 s to arrive: old on our clock too
-        got = _samples(feed)
+        got = _samples(feed, 2)
         assert len(got) == 2
         assert abs(got[0].t - time.monotonic()) < 1.2  # stamped on our clock
         assert got[0].t - got[1].t == pytest.approx(0.5, abs=0.05)
@@ -212,14 +219,27 @@ def test_the_consumer_judges_age_on_its_own_clock_and_follows_one_server():
         other = ZenohPublisher(a, "teledex/r", _Link(), SECRET)
         _frame(other, skewed, 0.5)
         _frame(pub, skewed, 0.03)
-        got = _samples(feed, 0.5)
+        got = _samples(feed, 1)  # the other server's frame went first, on the same session: dropped
         assert [round(float(s.position[1]), 3) for s in got] == [0.03]
         assert any("second server" in k for k in feed.drops.snapshot())
-        # the haptics flow back to the phone's server; a hostile request is dropped and counted
-        feed.vibrate(0.2, 1.0, 0.5)
-        b.declare_publisher("teledex/r/haptics").put(b'{"v": 2, "duration": 99}')  # not sealed
-        time.sleep(0.5)
-        assert skewed.vibrations == [(0.2, 1.0, 0.5)] and pub.haptics_dropped == 1
+        # the haptics flow back to the phone's server; a stranger's request, and the real one replayed, are
+        # dropped and counted
+        seen: list[bytes] = []
+        spy = a.declare_subscriber("teledex/r/haptics", lambda x: seen.append(x.payload.to_bytes()))
+        assert feed.vibrate(0.2, 1.0, 0.5)
+        strange = b.declare_publisher("teledex/r/haptics")
+        strange.put(b'{"v": 2, "duration": 99}')  # not sealed
+        t_end = time.monotonic() + 30
+        while not (seen and skewed.vibrations and pub.haptics_dropped >= 1):
+            assert time.monotonic() < t_end, (seen, skewed.vibrations, pub.drops.snapshot())
+            time.sleep(0.01)
+        strange.put(seen[0])  # the real request again
+        while pub.haptics_dropped < 2:
+            assert time.monotonic() < t_end, pub.drops.snapshot()
+            time.sleep(0.01)
+        assert skewed.vibrations == [(0.2, 1.0, 0.5)]
+        assert set(pub.drops.snapshot()) == {"zenoh: not authenticated", "zenoh: haptics repeated or out-of-order"}
+        spy.undeclare()
         feed.close()
         pub.close()
         other.close()
@@ -302,7 +322,7 @@ def test_garbage_on_the_key_is_dropped_and_counted():
             raw.put(SECRET.seal("teledex/g/phone", payload))  # sealed (a paired server gone wrong): decoded, refused
         raw.put(SECRET.seal("teledex/other/phone", b'{"v": 2, "t": 1, "src": "x", "seq": 1}'))  # another key's seal
         _frame(pub, link, 0.01)
-        got = _samples(feed)
+        got = _samples(feed, 1)  # the garbage went first, on the same session
         assert len(got) == 1  # the real frame only; nothing crashed
         drops = feed.drops.snapshot()
         assert drops.get("zenoh: not authenticated") == len(garbage) + 1, drops

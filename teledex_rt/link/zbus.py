@@ -97,6 +97,18 @@ def _library():
     return zenoh
 
 
+def _zerror(exc: BaseException) -> str:
+    """Zenoh's error in one line: its message (a parse error's ``= expected ...`` line and position) without
+    the Rust source location it appends."""
+    lines = [x.strip() for x in str(exc).splitlines() if x.strip()]
+    if not lines:
+        return type(exc).__name__
+    where = lines[0][4:] if lines[0].startswith("--> ") else ""
+    text = next((x[2:] for x in lines if x.startswith("= ")), lines[0])
+    text = text.split(" at /")[0].rstrip(". ")
+    return f"{text} at line:column {where}" if where else text
+
+
 def open_session(connect: tuple[str, ...] = (), listen: tuple[str, ...] = (), scout: bool = False,
                  config_file: str | None = None):
     """A Zenoh session; ``connect``/``listen``: endpoints such as ``tcp/192.168.1.5:7447``;
@@ -116,7 +128,7 @@ def open_session(connect: tuple[str, ...] = (), listen: tuple[str, ...] = (), sc
             c = zenoh.Config.from_file(config_file)
         except Exception as exc:  # noqa: BLE001 - zenoh's own error type: one line naming the file
             raise ConfigError("--zenoh-config", config_file,
-                              f"a Zenoh JSON5 config file that Zenoh accepts ({str(exc).splitlines()[0]})") from None
+                              f"a Zenoh JSON5 config file that Zenoh accepts ({_zerror(exc)})") from None
     else:
         c = zenoh.Config()
         c.insert_json5("mode", '"peer"')
@@ -133,7 +145,7 @@ def open_session(connect: tuple[str, ...] = (), listen: tuple[str, ...] = (), sc
         return zenoh.open(c)
     except Exception as exc:  # noqa: BLE001 - zenoh.ZError: a bad endpoint or a busy port, one line
         raise ConfigError("--zenoh-connect/--zenoh-listen", ", ".join([*connect, *listen]) or config_file or "",
-                          f"endpoints Zenoh can open ({str(exc).splitlines()[0]})") from None
+                          f"endpoints Zenoh can open ({_zerror(exc)})") from None
 
 
 def _dumps(obj: dict) -> bytes:
