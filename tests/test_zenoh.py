@@ -75,6 +75,17 @@ class Output:
         return "".join(self.lines)
 
 
+def follower(prefix: str, zenoh: list[str], out=None) -> tuple[subprocess.Popen, Output]:
+    """`run --driver sim --source zenoh:PREFIX` with the Zenoh options ``zenoh`` (and ``--out`` ticks), its
+    output read as it comes (``-v``: it logs when it follows a server)."""
+    proc = subprocess.Popen(CLI + ["run", "--robot", "xarm7", "--driver", "sim", "--source", f"zenoh:{prefix}", *zenoh,
+                                   *(["--out", str(out)] if out else []), "-v", "--quiet", "--no-qr",
+                                   "--link-port", str(free_port())],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=dict(os.environ, MUJOCO_GL="egl"))
+    return proc, Output(proc)
+
+
 def stream_until(phone, output: Output, prefix: str, times: int = 1, button: bool = False,
                  timeout: float = 60.0) -> None:
     """The phone streams (still, ``button`` as given) until the follower logs (``-v``) that it follows a
@@ -94,12 +105,7 @@ def test_phone_server_and_controller_on_two_processes(tmp_path):
     prefix, port, zport = "teledex/arm1", free_port(), free_port()
     out = tmp_path / "ticks.jsonl"
     server = serve(prefix, port, zport)
-    ctrl = subprocess.Popen(CLI + ["run", "--robot", "xarm7", "--driver", "sim", "--source", f"zenoh:{prefix}",
-                                   "--zenoh-connect", f"tcp/127.0.0.1:{zport}",
-                                   "--out", str(out), "-v", "--quiet", "--no-qr", "--link-port", str(free_port())],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, MUJOCO_GL="egl"))
-    output = Output(ctrl)
+    ctrl, output = follower(prefix, ["--zenoh-connect", f"tcp/127.0.0.1:{zport}"], out)
     R = np.eye(3)
     try:
         phone = connect_phone(port, server)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import ast
 import json
-import os
 import secrets
 import signal
 import subprocess
@@ -33,7 +32,7 @@ import pytest
 pytest.importorskip("zenoh")
 
 from conftest import connect_phone, free_port
-from test_zenoh import CLI, Output, stream_until
+from test_zenoh import CLI, Output, follower, stream_until
 
 from teledex_rt.link.phone import app_frame
 from teledex_rt.link.zauth import ZenohSecret, secret_file
@@ -108,12 +107,7 @@ def test_four_attacks_move_the_robot_0_mm_and_the_phone_stays_in_control(tmp_pat
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     s_out = Output(server)
     s_out.wait_for("fingerprint")  # the secret is made before the server listens
-    ctrl = subprocess.Popen(CLI + ["run", "--robot", "xarm7", "--driver", "sim", "--source", f"zenoh:{prefix}",
-                                   "--zenoh-connect", f"tcp/127.0.0.1:{zs}", "--zenoh-listen", f"tcp/127.0.0.1:{zc}",
-                                   "-v", "--quiet", "--no-qr", "--link-port", str(free_port())],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=dict(os.environ, MUJOCO_GL="egl"))
-    c_out = Output(ctrl)
+    ctrl, c_out = follower(prefix, ["--zenoh-connect", f"tcp/127.0.0.1:{zs}", "--zenoh-listen", f"tcp/127.0.0.1:{zc}"])
     evil = open_session(connect=(f"tcp/127.0.0.1:{zs}", f"tcp/127.0.0.1:{zc}"))  # the stranger, on both
     secret = ZenohSecret.load(secret_file(prefix))  # only for reading the follower's ticks
     watch = Ticks(evil, prefix, secret)

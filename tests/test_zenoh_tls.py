@@ -7,7 +7,6 @@ from __future__ import annotations
 import datetime
 import ipaddress
 import json
-import os
 import signal
 import subprocess
 import threading
@@ -19,7 +18,7 @@ import pytest
 pytest.importorskip("zenoh")
 
 from conftest import connect_phone, free_port
-from test_zenoh import CLI, Output, stream_until
+from test_zenoh import CLI, Output, follower, stream_until
 
 from teledex_rt.link.phone import app_frame
 from teledex_rt.link.zbus import open_session
@@ -158,12 +157,7 @@ def test_serve_and_run_over_tls_with_mtls_and_a_password(pki, tmp_path, monkeypa
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     s_out = Output(server)
     s_out.wait_for("fingerprint")
-    ctrl = subprocess.Popen(CLI + ["run", "--robot", "xarm7", "--driver", "sim", "--source", f"zenoh:{prefix}",
-                                   "--zenoh-config", _config(pki, "operator", zport, "operator", "operator-pw"),
-                                   "--out", str(out), "-v", "--quiet", "--no-qr", "--link-port", str(free_port())],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=dict(os.environ, MUJOCO_GL="egl"))
-    c_out = Output(ctrl)
+    ctrl, c_out = follower(prefix, ["--zenoh-config", _config(pki, "operator", zport, "operator", "operator-pw")], out)
     R = np.eye(3)
     try:
         phone = connect_phone(port, server)
