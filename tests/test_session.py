@@ -167,32 +167,49 @@ def test_vibrate_reaches_the_phone(session, make_phone):
 
 
 def test_snapshots_are_never_torn_across_threads(session, make_phone):
-    """Every field of one get_latest_data() comes from the same frame."""
+    """Every field of one get_latest_data() comes from the same frame (its seq included: the link's own
+    numbering of what it took, which under load may skip frames a flood budget dropped)."""
+    from teledex_rt.link.server import LinkListener
+
     phone = make_phone(session.port)
     stop = threading.Event()
     torn = []
+    frame_of: dict[int, int] = {}  # the link's seq -> the frame's own number
+
+    class Numbers(LinkListener):
+        def on_sample(self, smp):
+            frame_of[smp.seq] = round(smp.position[0] * 1e3)
+
+    session.link.add_listener(Numbers())
+    seen = []
 
     def reader():
         while not stop.is_set():
+            time.sleep(0)  # hand the GIL on each read: the link and the phone run between reads (they would
+            # otherwise wait out the 5 ms switch interval, and the phone's 200 Hz become bursts)
             d = session.get_latest_data()
             if d["position"] is None:
                 continue
             i = round(d["position"][0] * 1e3)
             yaw = np.arctan2(d["rotation"][1, 0], d["rotation"][0, 0])
             lm = round(d["world_landmarks"][0, 0] * 1e3)
-            if not (round(yaw * 1e3) == i == lm == d["seq"] - 1):
+            if not (round(yaw * 1e3) == i == lm):
                 torn.append((i, yaw, lm, d["seq"]))
+            if not seen or seen[-1] != (i, d["seq"]):
+                seen.append((i, d["seq"]))
 
     threads = [threading.Thread(target=reader) for _ in range(2)]
     for t in threads:
         t.start()
     # 200 Hz: within the link's frame budget (240/s), so every frame is taken and seq follows i
     phone.play([frame(i, world_landmarks=np.full((21, 3), i * 1e-3)) for i in range(400)], rate=200)
-    session.link.wait_for_sample(399, 5)
+    # the last frame taken (the link's budget may drop some under load), then what readers saw of it
+    assert wait_until(lambda: frame_of and session.get_latest_data()["seq"] == max(frame_of), timeout=10)
     stop.set()
     for t in threads:
         t.join()
     assert torn == []
+    assert seen and all(frame_of.get(seq) == i for i, seq in seen), [x for x in seen if frame_of.get(x[1]) != x[0]][:5]
 
 
 def test_show_qr_writes_the_pairing_text():

@@ -33,10 +33,19 @@ def _own_config(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
 
 
-def serve(prefix: str, port: int, zport: int) -> subprocess.Popen:
-    return subprocess.Popen(CLI + ["serve", "--host", "127.0.0.1", "--port", str(port), "--no-qr", "--zenoh", prefix,
+def serve(prefix: str, port: int, zport: int, timeout: float = 60.0) -> subprocess.Popen:
+    """`serve --zenoh PREFIX`, returned once its pairing secret exists (a follower started before would be
+    refused: it reads the secret at its start)."""
+    from teledex_rt.link.zauth import secret_file
+
+    proc = subprocess.Popen(CLI + ["serve", "--host", "127.0.0.1", "--port", str(port), "--no-qr", "--zenoh", prefix,
                                    "--zenoh-listen", f"tcp/127.0.0.1:{zport}"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    path, t_end = secret_file(prefix), time.monotonic() + timeout
+    while not path.exists():
+        assert proc.poll() is None and time.monotonic() < t_end, proc.stdout.read() if proc.poll() is not None else ""
+        time.sleep(0.01)
+    return proc
 
 
 class Output:
