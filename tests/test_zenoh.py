@@ -213,6 +213,24 @@ def _samples(feed: ZenohFeed, n: int, timeout: float = 30.0) -> list:
     return got
 
 
+def _until(pred, what: str, timeout: float = 30.0) -> None:
+    t_end = time.monotonic() + timeout
+    while not pred():
+        assert time.monotonic() < t_end, what
+        time.sleep(0.01)
+
+
+def _items(feed: ZenohFeed, samples: int, timeout: float = 30.0) -> list:
+    """Everything the feed delivers until ``samples`` samples have come."""
+    items: list = []
+    t_end = time.monotonic() + timeout
+    while sum(isinstance(x, Sample) for x in items) < samples:
+        assert time.monotonic() < t_end, f"{items[-3:]}; drops {feed.drops.snapshot()}"
+        feed.wait(0.05)
+        items += feed.drain()
+    return items
+
+
 def test_the_consumer_judges_age_on_its_own_clock_and_follows_one_server():
     a, b = _sessions()
     try:
@@ -293,14 +311,12 @@ def test_a_restarted_server_is_a_new_phone_even_when_its_connect_is_lost():
         # the old server dies mid-stream; the new one's phone connects at once, within the grace: that
         # event is dropped
         new.event(l2.now(), "connect", "10.0.0.7:6000")
-        time.sleep(0.2)
-        run(feed.drain())
+        _until(lambda: any("second server" in k for k in feed.drops.snapshot()), "the new server's connect dropped")
+        run(feed.drain())  # (the old server's lines came first, on the same session)
         assert status[-1] == (1, "tracking")
-        assert any("second server" in k for k in feed.drops.snapshot())
-        time.sleep(0.5)  # the grace is over
+        _until(lambda: time.monotonic() - feed._last_heard > feed.grace, "the grace over")
         _play(new, l2, 30, button=True)  # its first frames come with the button held
-        time.sleep(0.2)
-        items = feed.drain()
+        items = _items(feed, 30)
         kinds = [(type(x).__name__, getattr(x, "kind", None), x.conn) for x in items]
         assert kinds[:3] == [("LinkEvent", "disconnect", 1), ("LinkEvent", "connect", 2), ("Sample", None, 2)]
         assert items[1].peer == "10.0.0.7:6000"
@@ -309,8 +325,7 @@ def test_a_restarted_server_is_a_new_phone_even_when_its_connect_is_lost():
         assert status[n:] and "tracking" not in {st for _, st in status[n:]}
         _play(new, l2, 12, button=False)
         _play(new, l2, 30, button=True)
-        time.sleep(0.2)
-        run(feed.drain())
+        run(_items(feed, 42))
         assert status[-1] == (2, "tracking")
         feed.close()
         old.close()

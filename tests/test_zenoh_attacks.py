@@ -167,6 +167,7 @@ def test_four_attacks_move_the_robot_0_mm_and_the_phone_stays_in_control(tmp_pat
         th = _play_async(phone, [app_frame(R, [0, 0, 0], button=True)] * 150)
         assert got.wait(10)
         real = json.loads(seen[-1][65:])  # the body is readable (sealed, not encrypted: TLS is Zenoh's)
+        t_spied = time.monotonic()
         mac = seen[-1][:65]
         tB = time.monotonic()
         for i in range(120):
@@ -181,7 +182,8 @@ def test_four_attacks_move_the_robot_0_mm_and_the_phone_stays_in_control(tmp_pat
         assert _moved(watch.between(tB, time.monotonic())) < STILL, "attack B moved the robot"
         assert watch.last()["status"] == "tracking"  # the operator still holds the robot
 
-        # C: one line with the real src and seq = 2^62, then the operator moves 3 cm: the EE follows
+        # C: one line with the real src and seq = 2^62 (refused at the seal, before its seq is looked at), then
+        # the operator moves 3 cm: the EE follows
         pub.put(_line(dict(real, seq=2 ** 62, t=real["t"] + 3, msg=app_frame(R, [0, 0.1, 0], button=True))))
         pub.put(forged.seal(f"{prefix}/phone", _line(dict(real, seq=2 ** 62 + 1))))
         sent += 2
@@ -196,10 +198,13 @@ def test_four_attacks_move_the_robot_0_mm_and_the_phone_stays_in_control(tmp_pat
         # D: 300 000 landmarks (6 MB), and 100 KB, while the operator holds still; then the phone moves back
         th = _play_async(phone, [app_frame(R, [0, 0.03, 0], button=True)] * 90)
         tD = time.monotonic()
-        huge = dict(real, seq=real["seq"] + 5000, msg=dict(app_frame(R, [0, 0.1, 0], button=True),
-                                                         world_landmarks=[[0.01, 0.02, 0.03]] * 300_000))
-        pub.put(secret.seal(f"{prefix}/phone", _line(huge)))  # even a paired server's: over Zenoh's own limit
-        big = dict(real, seq=real["seq"] + 5001, raw="x" * 100_000)
+        # dated now and next in sequence, sealed even (a paired server gone wrong): only the size stops them
+        now = real["t"] + time.monotonic() - t_spied
+        huge = dict(real, seq=real["seq"] + 5000, t=now, msg=dict(app_frame(R, [0, 0.1, 0], button=True),
+                                                                world_landmarks=[[0.01, 0.02, 0.03]] * 300_000))
+        pub.put(secret.seal(f"{prefix}/phone", _line(huge)))  # over Zenoh's own receive limit
+        big = dict(real, seq=real["seq"] + 5001, t=now, msg=dict(app_frame(R, [0, 0.1, 0], button=True),
+                                                               world_landmarks=[[0.01, 0.02, 0.03]] * 4000))
         pub.put(secret.seal(f"{prefix}/phone", _line(big)))  # under Zenoh's limit, over the line limit
         pub.put(secrets.token_bytes(100_000))
         th.join()

@@ -79,6 +79,15 @@ def test_the_secret_is_made_once_private_and_whole_and_an_exposed_or_damaged_one
     with pytest.raises(ConfigError, match="chmod 600"):
         ZenohSecret.load(path)
     os.chmod(path, 0o600)
+    link = tmp_path / "zenoh" / "link.secret"
+    link.symlink_to(path)
+    with pytest.raises(ConfigError, match="not a symbolic link"):
+        ZenohSecret.load(link)  # another user's file could be behind it
+    link.unlink()
+    os.chmod(path.parent, 0o777)
+    with pytest.raises(ConfigError, match="chmod 700"):
+        ZenohSecret.load(path)  # anyone could swap the file
+    os.chmod(path.parent, 0o700)
     path.write_text("not hex\n")
     with pytest.raises(ConfigError, match="damaged"):
         ZenohSecret.load(path)

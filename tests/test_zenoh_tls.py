@@ -96,31 +96,27 @@ def pki(tmp_path):
 
 
 def test_only_a_peer_with_the_ca_s_certificate_the_password_and_the_acl_s_blessing_is_heard(pki):
+    """Every peer subscribes to the robot's key, then the robot publishes until the operator (the positive
+    control, connected the same way at the same time) has heard it many times: no stranger heard one, and
+    those refused at the transport never even had a peer."""
     port = free_port()
     robot = open_session(config_file=_config(pki, "robot", port, "robot", "robot-pw", listen=True))
-    got: list[bytes] = []
-    new = threading.Condition()
+    peers = {"operator": ("operator", "operator", "operator-pw", "ca"),
+             "no client certificate": ("rogue", "operator", "operator-pw", "ca"),
+             "a certificate of another CA": ("rogue", "operator", "operator-pw", "other-ca"),
+             "a wrong password": ("operator", "operator", "wrong", "ca"),
+             "a user the ACL does not allow": ("guest", "guest", "guest-pw", "ca")}
+    sessions, heard, new = {}, {why: 0 for why in peers}, threading.Condition()
 
-    def on(sample):
-        with new:
-            got.append(sample.payload.to_bytes())
-            new.notify_all()
+    def hear(why):
+        def on(_sample):
+            with new:
+                heard[why] += 1
+                new.notify_all()
+        return on
 
-    sub = robot.declare_subscriber("teledex/arm1/haptics", on)
-    operator = open_session(config_file=_config(pki, "operator", port, "operator", "operator-pw"))
     try:
-        with new:  # the operator is heard (its session connects in the background)
-            k = 0
-            while not got:
-                k += 1
-                operator.put("teledex/arm1/haptics", b"operator")
-                new.wait(0.2)
-                assert k < 150, "the operator's session never connected"
-        strangers = {"no client certificate": ("rogue", "operator", "operator-pw", "ca"),
-                     "a certificate of another CA": ("rogue", "operator", "operator-pw", "other-ca"),
-                     "a wrong password": ("operator", "operator", "wrong", "ca"),
-                     "a user the ACL does not allow": ("guest", "guest", "guest-pw", "ca")}
-        for why, (me, user, pw, ca) in strangers.items():
+        for why, (me, user, pw, ca) in peers.items():
             path = _config(pki, me, port, user, pw, ca=ca)
             if why == "no client certificate":
                 cfg = json.loads(Path(path).read_text())
@@ -128,22 +124,24 @@ def test_only_a_peer_with_the_ca_s_certificate_the_password_and_the_acl_s_blessi
                 del tls["connect_private_key"], tls["connect_certificate"]
                 Path(path).write_text(json.dumps(cfg))
             try:
-                s = open_session(config_file=path)
-            except Exception:  # noqa: BLE001 - refused at open: nothing of it can arrive
+                sessions[why] = open_session(config_file=path)
+            except Exception:  # noqa: BLE001, S112 - refused at open: it can hear nothing
                 continue
-            try:
-                for _ in range(20):
-                    s.put("teledex/arm1/haptics", why.encode())
-                with new:  # the operator's line after them arrives; none of the stranger's did
-                    n = len(got)
-                    operator.put("teledex/arm1/haptics", b"marker")
-                    assert new.wait_for(lambda n=n: len(got) > n and got[-1] == b"marker", 10)
-                assert why.encode() not in got, why
-            finally:
-                s.close()
+            sessions[why].declare_subscriber("teledex/arm1/phone", hear(why))
+        with new:
+            k = 0
+            while heard["operator"] < 20:
+                k += 1
+                robot.put("teledex/arm1/phone", b"line")
+                new.wait(0.05)
+                assert k < 1200, f"the operator never heard the robot: {heard}"
+        assert {why: n for why, n in heard.items() if why != "operator" and n} == {}
+        for why in ("no client certificate", "a certificate of another CA", "a wrong password"):
+            assert why not in sessions or not list(sessions[why].info.peers_zid()), why
+        assert list(sessions["a user the ACL does not allow"].info.peers_zid())  # connected, and still deaf
     finally:
-        sub.undeclare()
-        operator.close()
+        for s in sessions.values():
+            s.close()
         robot.close()
 
 

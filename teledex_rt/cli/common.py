@@ -68,7 +68,8 @@ def link_config(args: argparse.Namespace, host: str, stale_after: float, capture
                       allow=tuple(args.allow), next_free_port=args.next_free_port, capture=capture,
                       reconnect_grace=args.reconnect_grace, takeover=tuple(args.takeover), web=args.web,
                       web_port=args.web_port, max_frame_rate=args.max_frame_rate,
-                      web_scope=getattr(args, "robot", None) or "")  # a browser's key opens this robot's server only
+                      # a browser's key opens this robot's server only (serve: its Zenoh prefix)
+                      web_scope=getattr(args, "zenoh", None) or getattr(args, "robot", None) or "")
 
 
 def source_prefix(args: argparse.Namespace) -> str:
@@ -130,7 +131,10 @@ def zenoh_secret(args: argparse.Namespace, prefix: str, serve: bool = False):
         log.info("zenoh: %s the pairing secret %s (fingerprint %s)", "made" if made else "using", path,
                  secret.fingerprint)
         return secret
-    return ZenohSecret.load(path)
+    secret = ZenohSecret.load(path)
+    log.info("zenoh: %s paired by %s (fingerprint %s: the same as the server shows)", prefix, path,
+             secret.fingerprint)
+    return secret
 
 
 def pipeline_args(p: argparse.ArgumentParser) -> None:

@@ -32,7 +32,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
         from ..link.zbus import ZenohPublisher
 
         session = zenoh_session(args, serve=True)
-        pub = ZenohPublisher(session, args.zenoh, link, secret)
+        try:
+            pub = ZenohPublisher(session, args.zenoh, link, secret)
+        except BaseException:
+            session.close()
+            raise
         link.add_tap(pub)
     try:
         port = link.start()

@@ -134,7 +134,8 @@ def _new_ticks_file(args: argparse.Namespace):
 def _open_source(args: argparse.Namespace, pipe, prefix: str) -> tuple[PhoneSource, str]:
     """The phone's stream (Zenoh, a trace in real time, or this machine's link, started) and where it is."""
     if prefix:
-        return PhoneSource.from_zenoh(args, prefix), f"Zenoh {prefix}/phone (ticks on {prefix}/ticks)"
+        src = PhoneSource.from_zenoh(args, prefix)
+        return src, f"Zenoh {prefix}/phone (pairing secret {src.zfeed.secret.fingerprint}; ticks on {prefix}/ticks)"
     if args.trace:
         import time
 

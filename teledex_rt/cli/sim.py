@@ -127,7 +127,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         if prefix:  # the phone's server on another machine
             src = PhoneSource.from_zenoh(args, prefix)
             status = lambda: f"zenoh {prefix}: drops {src.feed.drops.snapshot() or 'none'}"  # noqa: E731
-            print(f"following Zenoh {prefix}/phone", flush=True)
+            print(f"following Zenoh {prefix}/phone (pairing secret {src.zfeed.secret.fingerprint})", flush=True)
         else:
             src = PhoneSource.from_link(LinkServer(link_config(args, args.host, pipe.config.supervisor.stale_after,
                                                                args.capture)))

@@ -17,6 +17,7 @@ Freshness (replay, reordering) is the reader's: every body carries ``src``, ``se
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import hmac
 import os
@@ -89,27 +90,47 @@ class ZenohSecret:
     # ---- the file ----------------------------------------------------------------------------------
     @classmethod
     def load(cls, path: str | os.PathLike, field: str = "--zenoh-secret") -> ZenohSecret:
-        """The secret in ``path``; one-line :class:`ConfigError` naming ``field`` when the file is missing,
-        readable by others than its owner, or not a secret file."""
+        """The secret in ``path``; one-line :class:`ConfigError` naming ``field`` when the file is missing, a
+        symbolic link, not this user's, readable by others, in a folder others can write, or not a secret
+        file. Opened once without following links and checked on the open file (nothing can be swapped in
+        between)."""
         p = Path(path)
         try:
-            st = os.stat(p)
+            fd = os.open(p, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
         except FileNotFoundError:
             raise ConfigError(field, str(p), "the secret file `serve --zenoh PREFIX` wrote on the phone server's "
                               "machine (it prints where): copy it here, mode 0600") from None
         except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                raise ConfigError(field, str(p), "a secret file itself, not a symbolic link") from None
             raise ConfigError(field, str(p), f"a readable secret file ({exc.strerror})") from None
-        if not stat.S_ISREG(st.st_mode):
-            raise ConfigError(field, str(p), "a secret file, not a folder or device")
-        if st.st_mode & 0o077:
-            raise ConfigError(field, str(p), f"a file only its owner can read (it is {stat.S_IMODE(st.st_mode):04o}): "
-                              f"chmod 600 {p}")
         try:
-            text = p.read_text(encoding="ascii").strip()
-            key = bytes.fromhex(text)
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode):
+                raise ConfigError(field, str(p), "a secret file, not a folder or device")
+            if st.st_uid != os.geteuid():
+                raise ConfigError(field, str(p), f"a file this user owns (it is uid {st.st_uid}'s)")
+            if st.st_mode & 0o077:
+                raise ConfigError(field, str(p), f"a file only its owner can read (it is "
+                                  f"{stat.S_IMODE(st.st_mode):04o}): chmod 600 {p}")
+            try:
+                folder = os.stat(p.parent)
+            except OSError as exc:
+                raise ConfigError(field, str(p), f"a file in a folder that can be read ({exc.strerror})") from None
+            if folder.st_mode & 0o022:
+                raise ConfigError(field, str(p), f"a file in a folder only its owner can write (it is "
+                                  f"{stat.S_IMODE(folder.st_mode):04o}): chmod 700 {p.parent}")
+            with os.fdopen(os.dup(fd), "rb") as f:
+                raw = f.read(4 * SECRET_BYTES + 16)
+        except OSError as exc:
+            raise ConfigError(field, str(p), f"a readable secret file ({exc.strerror})") from None
+        finally:
+            os.close(fd)
+        try:
+            key = bytes.fromhex(raw.decode("ascii").strip())
             if len(key) != SECRET_BYTES:
                 raise ValueError
-        except (OSError, ValueError, UnicodeDecodeError):
+        except (ValueError, UnicodeDecodeError):
             raise ConfigError(field, str(p), f"a secret file holding {2 * SECRET_BYTES} hex digits (this one is "
                               "damaged: delete it on the server to make a new one, then copy it to every "
                               "follower again)") from None
@@ -129,19 +150,23 @@ class ZenohSecret:
             raise ConfigError(field, str(p), f"a file in a folder that can be made ({exc.strerror})") from None
         tmp = p.with_name(f".{p.name}.{secrets.token_hex(4)}.tmp")
         key = secrets.token_bytes(SECRET_BYTES)
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         try:
-            with os.fdopen(fd, "w", encoding="ascii") as f:
-                f.write(key.hex() + "\n")
-                f.flush()
-                os.fsync(f.fileno())
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
             try:
-                os.link(tmp, p)  # never replaces: a file made meanwhile by another server wins
-                made = True
-            except FileExistsError:
-                made = False
-        finally:
-            tmp.unlink(missing_ok=True)
+                with os.fdopen(fd, "w", encoding="ascii") as f:
+                    f.write(key.hex() + "\n")
+                    f.flush()
+                    os.fsync(f.fileno())
+                try:
+                    os.link(tmp, p)  # never replaces: a file made meanwhile by another server wins
+                    made = True
+                except FileExistsError:
+                    made = False
+            finally:
+                tmp.unlink(missing_ok=True)
+        except OSError as exc:
+            raise ConfigError(field, str(p), f"a secret file that can be made here ({exc.strerror}; the folder must "
+                              "be writable, on a file system with hard links)") from None
         return (cls(key, p), True) if made else (cls.load(p, field), False)
 
     # ---- lines -------------------------------------------------------------------------------------

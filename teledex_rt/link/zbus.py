@@ -12,11 +12,12 @@ wildcard: :func:`teledex_rt.link.zauth.check_prefix`):
   unread (``over_rate``) are counted at the server and not published.
 - ``<prefix>/clock``: a queryable; the query's payload is the asker's nonce, the reply
   ``{"v": 2, "src", "t": <the server's link clock now>, "nonce"}`` (a reply is never valid for another query).
-- ``<prefix>/haptics``: ``{"v": 2, "src", "seq", "t": <the server's clock as the controller estimates it>,
-  "duration", "intensity", "sharpness"}`` from a controller to the phone server, which checks the seal, the
-  freshness and the ranges and asks the phone to vibrate.
+- ``<prefix>/haptics``: ``{"v": 2, "src", "seq", "to": <the followed server's src>, "t": <the server's clock as
+  the controller estimates it>, "duration", "intensity", "sharpness"}`` from a controller to the phone
+  server, which checks the seal, the address, the freshness and the ranges and asks the phone to vibrate.
 - ``<prefix>/ticks``: the controller's TICKS lines (``replay``'s, plus ``q_measured`` / ``dq_measured``
-  where the robot has them) with ``"v": 2``.
+  where the robot has them) with ``"v": 2``: sealed (genuine), without a sequence of their own (a reader
+  that must refuse a replay judges the tick's ``t``).
 
 Encoding: every payload is sealed (:class:`~teledex_rt.link.zauth.ZenohSecret`: ``<HMAC-SHA256 hex> <body>``,
 the MAC over the key and the body with the robot's pairing secret) and the body is UTF-8 JSON, one object
@@ -30,9 +31,12 @@ Safety at the consumer (:class:`ZenohFeed`):
   plus 1 KiB, checked before anything is copied or decoded) and its seal hold; anything else is dropped and
   counted (``zenoh: not authenticated``, ``zenoh: over the size limit``) and changes nothing: not the
   followed server, not its sequence, not the clock.
-- **Never blocks the loop.** Zenoh's callback only checks the size and queues the bytes (a bounded
-  latest-wins inbox: when a flood outruns the reader the oldest are dropped and counted); a reader thread
-  checks the seal and decodes. The control loop reads the feed, never the network.
+- **Never blocks the loop.** Zenoh's callback only checks the size and the seal (an HMAC, microseconds)
+  and queues the body of a paired line (a bounded latest-wins inbox: when the reader falls behind the
+  oldest are dropped and counted; a stranger's lines never enter it); a reader thread decodes. The control
+  loop reads the feed, never the network. A stranger who floods the network still costs CPU and bandwidth
+  (on a small machine, the loop's period jitter grows with it): keep strangers off the network with
+  Zenoh's TLS, user-password and access control (``--zenoh-config``).
 - **Fresh, in order.** Per server, ``seq`` must rise (a replayed or reordered line is dropped; the highest
   ``seq`` of the last 16 servers is kept, so an old server's lines cannot be replayed later either), and a
   line dated more than :data:`MAX_AGE` from now on the estimated clock is dropped (a recording of an old
@@ -80,6 +84,7 @@ log = logging.getLogger(__name__)
 
 VERSION = 2
 MAX_AGE = 2.0  #: [s] a line dated further than this from now (on the estimated clock) is dropped
+MAX_RTT = 0.2  #: [s] a clock reply slower than this is not used (the offset's error is at most half of it)
 ENVELOPE = 1024  #: [bytes] a line's allowance beyond the frame limit (the seal, src, seq, t, conn, peer)
 RX_MAX_MESSAGE = 256 * 1024  #: [bytes] Zenoh's own limit on a received message (larger: dropped by Zenoh)
 INBOX = 256  #: lines the reader may lag behind the network before the oldest are dropped (latest wins)
@@ -132,14 +137,21 @@ def open_session(connect: tuple[str, ...] = (), listen: tuple[str, ...] = (), sc
     else:
         c = zenoh.Config()
         c.insert_json5("mode", '"peer"')
+    def merged(key: str, extra: tuple[str, ...]) -> str:  # the file's endpoints and these
+        try:
+            have = json.loads(c.get_json(key))
+        except Exception:  # noqa: BLE001 - not set
+            have = []
+        return json.dumps((have if isinstance(have, list) else []) + [e for e in extra if e not in have])
+
     try:
         if connect:
-            c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+            c.insert_json5("connect/endpoints", merged("connect/endpoints", connect))
             # a peer that went away (a restarted server, a partition that heals) is dialled again within 1 s
             c.insert_json5("connect/retry", json.dumps({"period_init_ms": 250, "period_max_ms": 1000,
                                                        "period_increase_factor": 2}))
         if listen:
-            c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+            c.insert_json5("listen/endpoints", merged("listen/endpoints", listen))
         c.insert_json5("scouting/multicast/enabled", "true" if scout else "false")
         c.insert_json5("transport/link/rx/max_message_size", str(RX_MAX_MESSAGE))
         return zenoh.open(c)
@@ -180,6 +192,11 @@ def open_line(secret: ZenohSecret, key_expr: str, payload: bytes, max_bytes: int
     body = secret.open(key_expr, payload)
     if body is None:
         return "zenoh: not authenticated"
+    return _decode(body)
+
+
+def _decode(body: bytes) -> dict | str:
+    """An opened line's body decoded (a dict of this version), or the drop reason."""
     try:
         obj = decode_json(body.decode("utf-8"), MAX_NESTING + 1)
     except (UnicodeDecodeError, ValueError, RecursionError):
@@ -246,7 +263,8 @@ class ZenohPublisher:
 
     def _on_clock(self, query) -> None:
         try:
-            nonce = query.payload.to_bytes() if query.payload is not None else b""
+            payload = query.payload
+            nonce = payload.to_bytes() if payload is not None and len(payload) <= 64 else b""
             if not (8 <= len(nonce) <= 64) or not nonce.isalnum():
                 self.drops.count("zenoh: clock query without a nonce")
                 return
@@ -257,9 +275,15 @@ class ZenohPublisher:
 
     def _on_haptics(self, sample) -> None:
         try:
+            if len(sample.payload) > 4096:
+                self.drops.count("zenoh: over the size limit", "a haptics request")
+                return
             m = open_line(self.secret, self._haptics_key, sample.payload.to_bytes(), 4096)
             if isinstance(m, str):
                 self.drops.count(m, "a haptics request")
+                return
+            if m.get("to") != self.src:  # another server's (or this prefix's previous server's) request
+                self.drops.count("zenoh: haptics for another server")
                 return
             if not (_number(m, "t") and abs(m["t"] - self.link.now()) <= MAX_AGE):
                 self.drops.count("zenoh: haptics too old or undated")
@@ -325,6 +349,7 @@ class ZenohFeed:
         self._probes: dict[str, list[tuple[float, float]]] = {}  #: per server: (round trip, offset)
         self.id = secrets.token_hex(6)  #: this controller's id on ``haptics``
         self._haptics_seq = 0
+        self._all = _library().QueryTarget.ALL
         self._stop = threading.Event()
         self._probe_now = threading.Event()  #: a server without a clock estimate was heard: query now
         self._inbox: collections.deque[bytes] = collections.deque()
@@ -358,7 +383,10 @@ class ZenohFeed:
             nonce = secrets.token_hex(8)
             t1 = self.clock()
             try:
-                for reply in self.session.get(self._clock_key, payload=nonce.encode(), timeout=1.0):
+                # every queryable on the key is asked (Zenoh's default asks only the "best" one: a stranger's
+                # queryable declared complete would take every query and leave the follower without a clock)
+                for reply in self.session.get(self._clock_key, payload=nonce.encode(), timeout=1.0,
+                                              target=self._all):
                     t2 = self.clock()
                     if reply.ok is None:
                         continue
@@ -368,6 +396,9 @@ class ZenohFeed:
                         continue
                     if m.get("nonce") != nonce or not _number(m, "t") or not isinstance(m.get("src"), str):
                         self.drops.count("zenoh: clock reply not for this query")
+                        continue
+                    if t2 - t1 > MAX_RTT:  # a reply held back (or relayed) beyond it: its offset is too uncertain
+                        self.drops.count("zenoh: clock reply too slow", f"{(t2 - t1) * 1e3:.0f} ms")
                         continue
                     with self._lock:
                         p = self._probes.setdefault(m["src"], [])
@@ -389,12 +420,16 @@ class ZenohFeed:
 
     # ---- frames: the network's side (Zenoh's thread) ---------------------------------------------------
     def _on_sample(self, zs) -> None:
-        """Zenoh's callback: the size, then the bytes into the inbox; nothing is decoded here."""
+        """Zenoh's callback: the size, then the seal (so a stranger's flood never pushes a paired line out of
+        the inbox), then the body into the inbox; nothing is decoded here."""
         payload = zs.payload
         if len(payload) > self.max_bytes:
             self.drops.count("zenoh: over the size limit", f"{len(payload)} bytes > {self.max_bytes}")
             return
-        data = payload.to_bytes()
+        data = self.secret.open(self._phone_key, payload.to_bytes())
+        if data is None:
+            self.drops.count("zenoh: not authenticated")
+            return
         with self._inbox_ready:
             if len(self._inbox) >= INBOX:
                 self._inbox.popleft()
@@ -403,7 +438,7 @@ class ZenohFeed:
             self._inbox_ready.notify()
 
     def _read(self) -> None:
-        """The reader thread: each queued line's seal, then its decoding and its place in the stream."""
+        """The reader thread: each queued (paired) line's decoding and its place in the stream."""
         while True:
             with self._inbox_ready:
                 while not self._inbox and not self._stop.is_set():
@@ -416,8 +451,8 @@ class ZenohFeed:
             except Exception as exc:  # noqa: BLE001 - never lose the reader to one line
                 self.drops.count("zenoh: line refused", str(exc))
 
-    def _line(self, data: bytes) -> None:
-        obj = open_line(self.secret, self._phone_key, data, self.max_bytes)
+    def _line(self, body: bytes) -> None:
+        obj = _decode(body)
         if isinstance(obj, str):
             self.drops.count(obj)
             return
@@ -497,14 +532,16 @@ class ZenohFeed:
 
     # ---- back to the phone, and out ------------------------------------------------------------------
     def vibrate(self, duration: float = 0.1, intensity: float = 1.0, sharpness: float = 1.0) -> bool:
-        """Ask the followed server's phone to vibrate (sealed, dated on its clock); False while no server's
-        clock is known (nothing is sent)."""
+        """Ask the followed server's phone to vibrate (sealed, addressed to that server's ``src``, dated on its
+        clock: a recorded request is never valid for another or a restarted server); False while no server
+        is followed (nothing is sent)."""
         with self._lock:
-            if self.offset is None:
+            if self.offset is None or self._src is None:
                 return False
             self._haptics_seq += 1
-            body = _dumps({"v": VERSION, "src": self.id, "seq": self._haptics_seq, "t": self.clock() + self.offset,
-                           "duration": duration, "intensity": intensity, "sharpness": sharpness})
+            body = _dumps({"v": VERSION, "src": self.id, "seq": self._haptics_seq, "to": self._src,
+                           "t": self.clock() + self.offset, "duration": duration, "intensity": intensity,
+                           "sharpness": sharpness})
         self._haptics.put(self.secret.seal(self._haptics_key, body))
         return True
 

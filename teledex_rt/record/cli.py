@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 
@@ -176,7 +177,8 @@ def _record_live(args: argparse.Namespace, script) -> int:
             raise
         _say(f"listening on port {port}; recording to {args.out}; task: {args.task or '-'}")
     else:
-        _say(f"following Zenoh {prefix}/phone; recording to {args.out}; task: {args.task or '-'}")
+        _say(f"following Zenoh {prefix}/phone (pairing secret {src.zfeed.secret.fingerprint}); recording to "
+             f"{args.out}; task: {args.task or '-'}")
     b = settings.buttons
     binds = ", ".join(f"{a} = {bd.text()}" for a, bd in b.bindings.items()) or "none"
     keys = " keys: s start, e end (keep), d discard, q quit;" if keyboard is not None and keyboard.start() else ""
@@ -301,11 +303,15 @@ def _record_robots(args: argparse.Namespace, sources: list[str], robots: list[st
     from ..cli.common import zenoh_secret, zenoh_session
 
     prefixes, robots, names = _stations_args(args, sources, robots)
+    if args.zenoh_secret and not os.path.isdir(args.zenoh_secret):  # one file cannot pair several robots
+        raise ConfigError("--zenoh-secret", args.zenoh_secret, "a folder holding each robot's secret file "
+                          f"({', '.join(p.replace('/', '+') + '.secret' for p in prefixes)}) when recording several")
     secrets = {p: zenoh_secret(args, p) for p in prefixes}  # each robot's own pairing secret, before the file
     zsession = zenoh_session(args)
     stations, demo = _build_stations(args, zip(sources, prefixes, robots, names), zsession, secrets, script)
     for st in stations:
-        _say(f"{st['name']}: {st['pipe'].config.name} following Zenoh {st['prefix']}/phone")
+        _say(f"{st['name']}: {st['pipe'].config.name} following Zenoh {st['prefix']}/phone (pairing secret "
+             f"{st['zfeed'].secret.fingerprint})")
     _say(f"recording {len(stations)} robots to {args.out}; task: {args.task or '-'}; engage: "
          f"{stations[0]['pipe'].config.supervisor.enable}; episodes from each robot's phone buttons; Ctrl-C ends")
 
