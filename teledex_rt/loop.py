@@ -244,11 +244,7 @@ class ControlLoop:
             if not real and duration is not None and deadline - start > duration:
                 break
             # the slack: each sample applied as it arrives, until the guard before the deadline
-            while True:
-                left = deadline - self.guard - self.clock()
-                if left <= 0.0 or not self.feed.wait(left):
-                    break
-                self.pipeline.feed_many(self.feed.drain(), flush=False)
+            self._apply(deadline - self.guard)
             # one plan per period, for the latest sample or a missed frame's prediction, still in the slack
             self.pipeline.flush_target(deadline)
             now = self.clock()
@@ -307,13 +303,22 @@ class ControlLoop:
             pipe.halt("stopping")
         return False
 
-    def _slack(self, until: float) -> None:
-        """Apply samples as they arrive until ``until`` (clock time), then plan once."""
+    def _apply(self, until: float) -> None:
+        """Apply samples as they arrive until ``until`` (clock time). What has arrived already is
+        applied even when no time is left: a loop that runs late (a loaded machine, a slow driver)
+        must not starve the pipeline of samples, or it holds for want of a phone that is there."""
+        items = self.feed.drain()
+        if items:
+            self.pipeline.feed_many(items, flush=False)
         while True:
             left = until - self.clock()
             if left <= 0.0 or not self.feed.wait(left):
                 break
             self.pipeline.feed_many(self.feed.drain(), flush=False)
+
+    def _slack(self, until: float) -> None:
+        """Apply samples as they arrive until ``until`` (clock time), then plan once."""
+        self._apply(until)
         self.pipeline.flush_target()
 
     def _run_clocked(self, duration: float | None, on_tick: Callable[[Tick], None] | None) -> LoopStats:
