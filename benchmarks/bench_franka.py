@@ -30,11 +30,12 @@ HOST = "127.0.61.2"
 
 
 def _phone(url: str, sent: list, stop: threading.Event, amp: float, duration: float, step_at: float,
-           clock) -> None:
+           clock, connected: threading.Event) -> None:
     from teledex_rt.link.phone import ScriptedPhone, app_frame
 
     R = np.eye(3)
-    with ScriptedPhone(url) as phone:
+    with ScriptedPhone(url, open_timeout=30.0) as phone:
+        connected.set()
         for _ in range(20):  # released first: engaging needs a press
             phone.send(app_frame(R, [0, 0, 0]))
             time.sleep(1 / 60)
@@ -76,11 +77,15 @@ def _run(duration: float) -> dict:
             rows.append((tick.t, st.q.copy(), tick.status.value, tick.ee_pos.copy()))
 
         sent: list = []
-        stop = threading.Event()
+        stop, connected = threading.Event(), threading.Event()
         step_at = duration - 2.0
-        th = threading.Thread(target=_phone, args=(f"ws://127.0.0.1:{port}", sent, stop, 0.05, duration, step_at, link.now),
-                              daemon=True)
+        th = threading.Thread(target=_phone, args=(f"ws://127.0.0.1:{port}", sent, stop, 0.05, duration, step_at, link.now,
+                                                   connected), daemon=True)
         th.start()
+        # the phone connects before the 1 kHz loop starts: on a slow machine the loop leaves the link's
+        # thread too little time to finish a handshake within a phone's usual timeout
+        if not connected.wait(30.0):
+            raise RuntimeError("the scripted phone could not connect to the link in 30 s")
         try:
             stats = loop.run(duration=duration + 1.0, on_tick=on_tick)
         finally:

@@ -35,6 +35,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import logging
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -228,7 +229,22 @@ class ControlLoop:
 
     def run(self, duration: float | None = None, on_tick: Callable[[Tick], None] | None = None) -> LoopStats:
         """Run until ``stop_event`` or ``duration`` [s]; a real robot (``robot.real``) brakes to rest first,
-        its state is read and its faults watched every tick."""
+        its state is read and its faults watched every tick.
+
+        While it runs, Python's thread switch interval is at most half a control period (5 ms by
+        default): a loop busy for whole periods (a slow machine, a 1 kHz robot) otherwise holds the GIL
+        for 5 ms at a time, and the link's thread, which gives it up at every read and write, gets it
+        back once per 5 ms: a frame then takes tens of ms to arrive and the stream goes stale while the
+        phone streams (measured: gaps of 0.3-0.5 s with the FR3 at 1 kHz on a slow machine, none at
+        0.5 ms)."""
+        interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(interval, max(1e-4, 0.5 * self.pipeline.dt)))
+        try:
+            return self._run(duration, on_tick)
+        finally:
+            sys.setswitchinterval(interval)
+
+    def _run(self, duration: float | None, on_tick: Callable[[Tick], None] | None) -> LoopStats:
         self._stop_at = None
         self._faulted = False
         self._presses = 0
