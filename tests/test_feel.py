@@ -44,6 +44,46 @@ def test_feel_stream_is_deterministic_and_as_specified():
     assert 0.0005 < np.sqrt(np.mean(trem**2)) < 0.0009  # 0.6 mm tremor + 0.3 mm noise per axis
 
 
+def test_frequency_response_reads_a_known_gain_and_delay_through_an_unknown_rotation():
+    """A path that exaggerates one voluntary frequency by 20 % and lags by 30 ms, seen through a rotation
+    and an offset: the Bode reading recovers both at that frequency and 1 / 30 ms at the others."""
+    s = feel.intent_stream(feel.IntentSpec(noise=0.0, tremor=0.0, jitter=0.0, drop=0.0))
+    rng = np.random.default_rng(1)
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R *= np.sign(np.linalg.det(R))
+    t_out = np.arange(2.0, s.t[-1], 0.002)
+    x = feel._interp(s.t, s.voluntary, t_out - 0.03)
+    f0 = feel.INTENT_FREQUENCIES[0][2]  # exaggerate this component of x by 20 %: add 0.2 of it
+    c = feel._amplitudes(s.t[s.t > 2], s.voluntary[s.t > 2, :1], np.array([f0]))[0, 0]
+    x[:, 0] += 0.2 * np.real(c * np.exp(2j * np.pi * f0 * (t_out - 0.03)))
+    out = x @ R.T + [0.4, 0.0, 0.3]
+    resp = {r.frequency: r for r in feel.frequency_response(s.t, s.voluntary, t_out, out, s.frequencies, R)}
+    assert set(resp) == {f for fs in s.frequencies for f in fs}
+    assert resp[f0].gain == pytest.approx(1.2, abs=0.01) and resp[f0].lag == pytest.approx(0.03, abs=0.002)
+    for f, r in resp.items():
+        if f != f0:
+            assert r.gain == pytest.approx(1.0, abs=0.005) and r.lag == pytest.approx(0.03, abs=0.002), r
+
+
+def test_intent_stream_is_deterministic_starts_at_rest_and_is_what_it_says():
+    spec = feel.IntentSpec(noise=0.0015, tremor=0.0015, drop=0.05)
+    a, b = feel.intent_stream(spec), feel.intent_stream(spec)
+    assert np.array_equal(a.position, b.position) and np.array_equal(a.t, b.t)
+    assert np.all(np.diff(a.t) > 0)
+    n = int(spec.duration * spec.rate)
+    assert 0.9 * n < len(a.t) < 0.99 * n  # ~5 % of the frames lost
+    assert np.abs(a.voluntary[a.t < spec.deadman_from]).max() == 0.0  # the hand starts where it is, at rest
+    assert np.ptp(a.voluntary, axis=0).max() <= spec.reach + 1e-9
+    rest = a.position - a.voluntary
+    assert 0.0018 < np.sqrt(np.mean(rest**2)) < 0.0024  # sqrt(1.5^2 + 1.5^2) mm per axis
+    # the tremor is in the band and the voluntary comb below 2 Hz: the raw stream is "cut" 1x, the intent a lot
+    assert feel.tremor_cut(a.t, a.position, a.t, a.voluntary) > 50
+    raw = feel.intent_error(a, a.t, a.position)
+    assert abs(raw.lag) < 0.002 and 0.0018 < raw.rms * 3 ** -0.5 < 0.0024
+    names = [name for name, _ in feel.intent_family()]
+    assert len(names) == len(set(names)) == 8
+
+
 # ----------------------------------------------------------------------------- the trajectory
 def _traj(robot="xarm7"):
     spec = ControllerConfig.load(robot).trajectory
