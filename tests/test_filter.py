@@ -578,3 +578,91 @@ def test_read_only_sample_arrays_are_accepted():
     f = PoseFilter()
     assert f.update(s.t, s.position, s.rotation).status is FilterStatus.INIT
     assert f.update(s.t + DT, s.position, s.rotation).status is FilterStatus.ACCEPTED
+
+
+# ----------------------------------------------------------------------------- fixed-lag smoothing
+def _rts_reference(cfg, ts, zs):
+    """filterpy's own Rauch-Tung-Striebel smoother over the position channel's recorded posteriors, per axis:
+    what the pose filter's fixed-lag output must equal at the window's oldest step."""
+    from filterpy.kalman import rts_smoother
+
+    f = PoseFilter(cfg)
+    Xs, Ps, Fs, Qs = [], [], [], []
+    for t, z in zip(ts, zs):
+        assert f.update(t, z, np.eye(3)).status in (FilterStatus.INIT, FilterStatus.ACCEPTED)
+        cp = f._cp
+        Xs.append(cp.X.copy()), Ps.append(cp.P.copy()), Fs.append(cp.F.copy()), Qs.append(cp.Q.copy())
+    return f, np.array(Xs), np.array(Ps), np.array(Fs), np.array(Qs), rts_smoother
+
+
+def test_the_fixed_lag_output_is_filterpys_rts_smoother_over_the_window():
+    """smoothing.lag = L: the output at t is the estimate of the pose at t - L given every sample since:
+    the same numbers as filterpy's rts_smoother run over those samples (position and, about one axis,
+    orientation), carried on from the step before t - L with its rates."""
+    cfg = dataclasses.replace(FilterConfig.load("default"), smoothing_lag=0.05, gate_mahalanobis=1e6)
+    rng = np.random.default_rng(3)
+    ts = np.arange(60) / 60 + rng.uniform(-0.003, 0.003, 60)
+    zs = np.column_stack([0.03 * np.sin(2 * np.pi * 1.3 * ts), 0.01 * ts, np.zeros(60)]) + rng.normal(0, 5e-4, (60, 3))
+    f, Xs, Ps, Fs, Qs, rts = _rts_reference(cfg, ts, zs)
+    te = ts[-1] - cfg.smoothing_lag
+    j = int(np.searchsorted(ts, te, side="right")) - 1  # the last sample at or before t - L
+    # filterpy's Fs[k], Qs[k] take step k to k + 1; the filter's F, Q were recorded at the step they led to
+    Fn, Qn = np.concatenate([Fs[j + 1:], Fs[-1:]]), np.concatenate([Qs[j + 1:], Qs[-1:]])
+    for axis in range(3):
+        xs, *_ = rts(Xs[j:, :, axis], Ps[j:], Fn, Qn)
+        est = f.predict(ts[-1])
+        d = te - ts[j]
+        want = xs[0, 0] + xs[0, 1] * d + 0.5 * xs[0, 2] * d * d
+        assert est.position[axis] == pytest.approx(want, abs=1e-9)
+    # the smoothed path lies closer to the truth than the filtered one at the same time
+    truth = 0.03 * np.sin(2 * np.pi * 1.3 * te)
+    filtered = PoseFilter(dataclasses.replace(cfg, smoothing_lag=0.0))
+    for t, z in zip(ts[: j + 1], zs[: j + 1]):
+        filtered.update(t, z, np.eye(3))
+    assert abs(f.predict(ts[-1]).position[0] - truth) < abs(filtered.predict(te).position[0] - truth)
+
+
+def test_the_fixed_lag_orientation_is_the_same_smoother_on_the_angle():
+    """About one fixed axis the error-state orientation filter is the linear filter on the angle: its
+    fixed-lag output's angle equals the position channel's smoother with the orientation's settings."""
+    base = FilterConfig.load("default")
+    cfg = dataclasses.replace(base, smoothing_lag=0.04, gate_mahalanobis=1e6,
+                              position_measurement_noise=base.orientation_measurement_noise,
+                              position_process_noise=base.orientation_process_noise,
+                              position_tremor_noise=base.orientation_tremor_noise, gate_position=10.0)
+    rng = np.random.default_rng(5)
+    ts = np.arange(50) / 60
+    angle = 0.4 * np.sin(2 * np.pi * 0.9 * ts) + rng.normal(0, 2e-3, 50)
+    axis = np.array([0.0, 0.6, 0.8])
+    f_rot, f_pos = PoseFilter(cfg), PoseFilter(cfg)
+    for t, a in zip(ts, angle):
+        f_rot.update(t, np.zeros(3), pin.exp3(a * axis))
+        f_pos.update(t, np.array([a, 0.0, 0.0]), np.eye(3))
+    for t_out in (ts[-1], ts[-1] + 0.01):
+        got = pin.log3(f_rot.predict(t_out).rotation) @ axis
+        assert got == pytest.approx(f_pos.predict(t_out).position[0], abs=1e-6)
+
+
+def test_the_smoother_flattens_the_gain_of_a_quick_reach():
+    """What the lag buys: the default filter's output (rendered at 500 Hz, as the arm reads it) exaggerates
+    a 2 Hz reach by over 5 %; with a 16 ms fixed lag within 3 %, the phase lag then a constant 16 ms."""
+    def response(lag: float, f: float = 2.0) -> tuple[float, float]:
+        pf = PoseFilter(dataclasses.replace(FilterConfig.load("default"), smoothing_lag=lag))
+        ts = np.arange(600) / 60
+        t_out, x_out = [], []
+        k = 0
+        for t in np.arange(0, 10, 0.002):
+            while k < len(ts) and ts[k] <= t:
+                pf.update(ts[k], np.array([0.01 * np.sin(2 * np.pi * f * ts[k]), 0, 0]), np.eye(3))
+                k += 1
+            t_out.append(t), x_out.append(pf.predict(t).position[0])
+        t_out, x_out = np.array(t_out), np.array(x_out)
+        m = t_out > 5.0
+        E = np.exp(-2j * np.pi * f * t_out[m])
+        h = (x_out[m] * E).mean() / (0.01 * np.sin(2 * np.pi * f * t_out[m]) * E).mean()
+        return abs(h), -np.angle(h) / (2 * np.pi * f)
+
+    g0, _ = response(0.0)
+    g, lag = response(0.016)
+    assert g0 > 1.05 and abs(g - 1.0) < 0.03, (g0, g)
+    assert lag == pytest.approx(0.016, abs=0.002)

@@ -139,6 +139,11 @@ class _Channel:
         K, self.P = kf_update(self._k1, P, 1.0, self.R, self.H)
         self.X = X + K.dot(y[None, :])
 
+    def smoother_gain(self, P_pred: np.ndarray) -> np.ndarray:
+        """The Rauch-Tung-Striebel gain ``C = P F^T P_pred^-1`` from this step (its posterior P, and
+        the F just set) to the next (whose predicted covariance is ``P_pred``): call before correcting."""
+        return np.linalg.solve(P_pred, self.F.dot(self.P)).T
+
     def restart(self, x: np.ndarray, keep_velocity: bool) -> None:
         X = np.zeros((self.n, 3))
         X[0] = x
@@ -146,6 +151,17 @@ class _Channel:
             X[1] = self.X[1]
         self.X = X
         self.P = self.P0.copy()
+
+
+class _Step:
+    """One accepted sample in the smoother's window: its time [s], the posterior states (position
+    channel, orientation error channel with the angle folded into ``R``), and ``link`` to the next step
+    (the smoother gains of both channels, the next step's predicted states and predicted rotation)."""
+
+    __slots__ = ("t", "Xp", "Xr", "R", "link")
+
+    def __init__(self, t: float, Xp: np.ndarray, Xr: np.ndarray, R: np.ndarray):
+        self.t, self.Xp, self.Xr, self.R, self.link = t, Xp, Xr, R, None
 
 
 def _clamp_norm(v: np.ndarray, limit: float) -> None:
@@ -172,6 +188,7 @@ class PoseFilter:
                             band, 0.5 * c.prediction_max_velocity)
         self._cr = _Channel(c.orientation_measurement_noise, c.orientation_process_noise,
                             c.orientation_tremor_noise, band, 0.5 * c.prediction_max_angular_velocity)
+        self._lag = c.smoothing_lag
         self._counts = {s: 0 for s in FilterStatus}
         self.reset()
 
@@ -200,6 +217,7 @@ class PoseFilter:
         self._cr.restart(np.zeros(3), keep_velocity=False)
         self._cand: list[tuple[float, np.ndarray, np.ndarray]] = []  # gated samples of a candidate jump
         self._t_prev = -math.inf  # time of the previous valid sample (accepted or gated)
+        self._hist: list[_Step] = []  # the accepted samples within the smoothing lag (oldest first)
 
     def reset_to(self, t: float, position: np.ndarray, rotation: np.ndarray) -> FilterUpdate:
         """Restart the filter at this pose, at rest, at time ``t`` [s] (e.g. on re-anchoring).
@@ -222,6 +240,7 @@ class PoseFilter:
         self._t = t
         self._t_prev = t
         self._cand.clear()
+        self._hist = [_Step(t, self._cp.X.copy(), self._cr.X.copy(), self._R_hat.copy())]
 
     def _checked(self, t0: float, t, position, rotation, t_after: float):
         """(p, R, t, None) for a valid sample later than ``t_after``, else (None, None, t, GATED result)."""
@@ -310,6 +329,9 @@ class PoseFilter:
 
         # ---- accepted: update, fold, clamp
         self._cand.clear()
+        if self._lag > 0.0:  # the smoother's link from the last step to this one (before P is replaced)
+            last = self._hist[-1]
+            last.link = (cp.smoother_gain(Pp), cr.smoother_gain(Pr), Xp, Xr, R_pred)
         cp.correct(Xp, Pp, y_p)
         cr.correct(Xr, Pr, y_r)
         self._R_hat = R_pred.dot(pin.exp3(cr.X[0]))
@@ -318,6 +340,11 @@ class PoseFilter:
         _clamp_norm(cr.X[1], c.prediction_max_angular_velocity)
         self._t = t
         self._t_prev = t
+        if self._lag > 0.0:
+            h = self._hist
+            h.append(_Step(t, cp.X.copy(), cr.X.copy(), self._R_hat.copy()))
+            while len(h) > 2 and h[1].t <= t - self._lag:  # keep one step at or before t - lag
+                del h[0]
         return self._result(t0, FilterStatus.ACCEPTED, t, (e_p, e_r, d_p, d_r))
 
     def _candidate(self, t0, t, p, R, inn, reason) -> FilterUpdate:
@@ -345,10 +372,10 @@ class PoseFilter:
         if log.isEnabledFor(logging.DEBUG):
             log.debug("gated (%s): %.4f m, %.4f rad, d2 %.1f / %.1f", reason.value, e_p, e_r, d_p, d_r)
         self._counts[FilterStatus.GATED] += 1
-        est = self._extrapolate(t)
+        est = self._estimate(t)
         return FilterUpdate(
             FilterStatus.GATED, t, est[0], est[1], est[2], est[3], e_p, e_r, max(d_p, d_r), d_p, d_r, reason,
-            time.perf_counter() - t0, self._cp.X[2].copy(), self._cr.X[2].copy(),
+            time.perf_counter() - t0, est[4], est[5],
         )  # fmt: skip
 
     def _gated(self, t0: float, t: float, reason: GateReason) -> FilterUpdate:
@@ -368,22 +395,56 @@ class PoseFilter:
     def _result(self, t0: float, status: FilterStatus, t: float, inn=(0.0, 0.0, 0.0, 0.0)) -> FilterUpdate:
         self._counts[status] += 1
         e_p, e_r, d_p, d_r = inn
+        pos, rot, v, w, a, al = self._estimate(t)
         return FilterUpdate(
-            status, t, self._cp.X[0].copy(), self._R_hat.copy(), self._cp.X[1].copy(),
-            self._cr.X[1].copy(), e_p, e_r, max(d_p, d_r), d_p, d_r, None, time.perf_counter() - t0,
-            self._cp.X[2].copy(), self._cr.X[2].copy(),
+            status, t, pos, rot, v, w, e_p, e_r, max(d_p, d_r), d_p, d_r, None, time.perf_counter() - t0, a, al,
         )  # fmt: skip
 
-    def _extrapolate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Position, rotation, velocity, angular velocity predicted at ``t`` (clamped to max_gap)."""
+    def _smoothed(self, te: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        """(t_j, position state, orientation error state, R_hat) of the last accepted step at or before
+        ``te`` [s], given every accepted sample since (Rauch-Tung-Striebel, means only; the newest step
+        when ``te`` is after it, the oldest kept when before it)."""
+        h = self._hist
+        j = len(h) - 1
+        st = h[j]
+        Xp, Xr, R = st.Xp, st.Xr, st.R
+        while j > 0 and h[j].t > te:
+            j -= 1
+            e = h[j]
+            Cp, Cr, Xp_next, Xr_next, R_next = e.link
+            Xr_rel = Xr.copy()
+            Xr_rel[0] = pin.log3(R_next.T.dot(R))  # the later step's smoothed angle, about its prediction
+            Xp = e.Xp + Cp.dot(Xp - Xp_next)
+            Xr = e.Xr + Cr.dot(Xr_rel - Xr_next)
+            R = e.R.dot(pin.exp3(Xr[0]))
+            Xr = Xr.copy()
+            Xr[0] = 0.0
+        return h[j].t, Xp, Xr, R
+
+    def _estimate(self, t: float):
+        """Position, rotation, velocity, angular velocity, acceleration, angular acceleration of the
+        output at ``t`` [s]: the smoothed estimate of the pose at ``t - smoothing.lag`` carried on to
+        there with its rates, for at most ``prediction.max_gap`` past the last accepted sample."""
         assert self._t is not None
-        dt = min(max(t - self._t, 0.0), self.config.prediction_max_gap)
-        Xp, Xr = self._cp.X, self._cr.X
+        c = self.config
+        if self._lag > 0.0:
+            tj, Xp, Xr, R = self._smoothed(t - self._lag)
+            dt = min(max(t - self._lag - tj, 0.0), c.prediction_max_gap)
+        else:
+            Xp, Xr, R = self._cp.X, self._cr.X, self._R_hat
+            dt = min(max(t - self._t, 0.0), c.prediction_max_gap)
+            if dt == 0.0:  # the posterior itself (its rates are clamped already)
+                return Xp[0].copy(), R.copy(), Xp[1].copy(), Xr[1].copy(), Xp[2].copy(), Xr[2].copy()
         pos = Xp[0] + Xp[1] * dt + (0.5 * dt * dt) * Xp[2]
-        if dt > 0.0:
-            rot = self._R_hat @ pin.exp3(Xr[1] * dt + (0.5 * dt * dt) * Xr[2])
-            return pos, rot, Xp[1] + Xp[2] * dt, Xr[1] + Xr[2] * dt
-        return pos, self._R_hat.copy(), Xp[1].copy(), Xr[1].copy()
+        v, w = Xp[1] + Xp[2] * dt, Xr[1] + Xr[2] * dt
+        rot = R.dot(pin.exp3(Xr[1] * dt + (0.5 * dt * dt) * Xr[2])) if dt > 0.0 else R.copy()
+        _clamp_norm(v, c.prediction_max_velocity)
+        _clamp_norm(w, c.prediction_max_angular_velocity)
+        return pos, rot, v, w, Xp[2].copy(), Xr[2].copy()
+
+    def _extrapolate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Position, rotation, velocity, angular velocity of the output at ``t`` (see :meth:`_estimate`)."""
+        return self._estimate(t)[:4]
 
     def predict(self, t: float) -> FilterEstimate | None:
         """The pose predicted at time ``t`` [s] (>= the last update's time).
@@ -402,13 +463,12 @@ class PoseFilter:
         except (TypeError, ValueError):
             t = math.nan
         if not math.isfinite(t):
-            pos, rot, _, _ = self._extrapolate(self._t + self.config.prediction_max_gap)
+            pos, rot, _, _ = self._extrapolate(self._t + self._lag + self.config.prediction_max_gap)
             return FilterEstimate(t=0.0, position=pos, rotation=rot, velocity=np.zeros(3),
                                   angular_velocity=np.zeros(3), age=math.inf, predicted=True, held=True)  # fmt: skip
         age = t - self._t
-        held = age > self.config.prediction_max_gap
-        pos, rot, v, w = self._extrapolate(t)
-        a, al = self._cp.X[2].copy(), self._cr.X[2].copy()
+        held = age - self._lag > self.config.prediction_max_gap
+        pos, rot, v, w, a, al = self._estimate(t)
         if held:
             for x in (v, w, a, al):
                 x[:] = 0.0

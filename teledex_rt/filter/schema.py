@@ -84,6 +84,14 @@ class FilterConfig:
             estimate's velocities the arm's trajectory is given with each target. 1: the hand is
             followed as a moving target (no systematic lag); 0: each target is approached to a stop
             (more lag, and no overshoot when the hand stops dead).
+        smoothing_lag: ``smoothing.lag`` [s], in [0, 0.1]: a fixed-lag smoother. The output at time t
+            is the estimate of the pose at ``t - lag`` given every sample since (Rauch-Tung-Striebel
+            over the samples of the last ``lag``, means only, position and orientation), carried on
+            with its rates: a constant delay of ``lag`` instead of a filter's frequency-dependent one,
+            and a flatter gain (the filter's own estimate leads and exaggerates quick reaches: the
+            default's by over 5 % at 2 Hz, within 3 % with 16 ms: ``tests/test_filter.py``). 0: off (the
+            presets today; ``teledex-rt bench --suite feel`` measures the default with 16 ms beside
+            them, whole pipeline, against the operator's intent).
     """
 
     position_measurement_noise: float = _f("position.measurement_noise", 0.0003, 1e-6, 0.1, "m")
@@ -105,6 +113,7 @@ class FilterConfig:
         "prediction.max_angular_velocity", 20.0, 0.0, 100.0, "rad/s", lo_open=True
     )
     prediction_feedforward: float = _f("prediction.feedforward", 0.8, 0.0, 1.0, "")
+    smoothing_lag: float = _f("smoothing.lag", 0.0, 0.0, 0.1, "s")
 
     def __post_init__(self) -> None:
         for f in fields(self):
