@@ -11,6 +11,19 @@ through the whole xArm7 pipeline (link parser, filter preset, mapping, ruckig re
 - overshoot [mm]: ``stop_stream()``, an 8 cm reach of 0.5 s (minimum jerk: how a hand stops) then still,
   no noise; how far the EE goes past where the hand came to rest, along the reach.
 
+Against the operator's intent (what they mean, which the pipeline never sees), on the family of
+``feel.intent_family()`` (8 streams of 20 s: tracking noise 0.3 / 0.8 / 1.5 mm x tremor 0.3 / 1.5 mm, and
+reaches of 2 and 10 cm; a comb of voluntary frequencies 0.125-2 Hz from rest, discrete amplitude-modulated
+plus band-limited tremor, 2 ms jitter, 2 % of the frames lost; position and orientation):
+
+- lag to intent [ms] and EE-vs-intent [mm]: the best delay and rigid fit of the voluntary path onto the
+  EE path, and its RMS residual; "x raw" is that RMS over the raw phone stream's own (what a robot that
+  followed the phone perfectly would show: 1).
+- gain at each voluntary frequency [1] and its phase lag [ms]: the EE path's amplitude at the frequency
+  over the phone path's (rotated back by the rigid fit), a least-squares fit of every frequency of the comb
+  at once over the last 16 s. Read against the phone's path, not the intent, so the noise's own share at
+  the frequency is in both and cancels: the pipeline's gain, as a Bode plot (``feel_bode.png``).
+
 The anchor, in the same run on the same stream: the 1-euro filter (Casiez et al., CHI 2012; PyPI
 ``OneEuroFilter``, the ``bench`` extra) on each position coordinate at several settings, its output taken
 as the EE path (a robot that follows it perfectly: no trajectory or IK lag counted against it).
@@ -117,6 +130,136 @@ def euro(stream, min_cutoff: float, beta: float) -> dict | None:
             "tremor_cut": feel.tremor_cut(t[m], p[m], t[m], out[m])}
 
 
+def _intent_paths(stream, preset: str | None, euro_setting=None):
+    """(t, EE position path, EE rotation-vector path or None) of one intent stream: the whole pipeline
+    for a preset, or the 1-euro filter on the position (its output as the path), or the raw phone."""
+    from teledex_rt import feel
+
+    if preset is not None:
+        run = _replay(_items(stream), preset)
+        return run["t"], run["p"], feel.rotvec_path(_quat_to_R(run["q"]))
+    t, p = stream.t, stream.position
+    if isinstance(euro_setting, str):  # a filter preset alone, read at 500 Hz as the arm would read it
+        from teledex_rt.filter import FilterConfig, PoseFilter
+
+        f = PoseFilter(FilterConfig.load(euro_setting))
+        t_out, pos, rot, k = [], [], [], 0
+        for tk in np.arange(t[0], t[-1], 0.002):
+            while k < len(t) and t[k] <= tk:
+                f.update(t[k], p[k], stream.rotation[k])
+                k += 1
+            e = f.predict(tk)
+            t_out.append(tk), pos.append(e.position), rot.append(e.rotation)
+        return np.array(t_out), np.array(pos), feel.rotvec_path(np.array(rot))
+    if euro_setting is None:
+        return t, p, feel.rotvec_path(stream.rotation)
+    from OneEuroFilter import OneEuroFilter
+
+    f = [OneEuroFilter(60.0, mincutoff=euro_setting[0], beta=euro_setting[1], dcutoff=1.0) for _ in range(3)]
+    return t, np.array([[f[k](float(x[k]), float(ti)) for k in range(3)] for ti, x in zip(t, p)]), None
+
+
+def intent_measure(stream, t, p, rv) -> dict:
+    """The intent measures of one output path (see the module docstring)."""
+    from teledex_rt import feel
+
+    raw = feel.intent_error(stream, stream.t, stream.position)
+    fit = feel.intent_error(stream, t, p)
+    phone = feel.lag_fit(stream.t, stream.position, t, p)
+    m = (stream.t >= t[0]) & (stream.t <= t[-1])
+    out = {"lag_ms": 1e3 * fit.lag, "intent_mm": 1e3 * fit.rms, "raw_mm": 1e3 * raw.rms, "x_raw": fit.rms / raw.rms,
+           "tremor_cut": feel.tremor_cut(stream.t[m], stream.position[m], t, p),
+           "bode": [tuple(r) for r in feel.frequency_response(stream.t, stream.position, t, p, stream.frequencies,
+                                                              phone.rotation)]}
+    if rv is not None:
+        r_phone = feel.rotvec_path(stream.rotation)
+        raw_r = feel.intent_error(stream, stream.t, r_phone, rotation=True)
+        fit_r = feel.intent_error(stream, t, rv, rotation=True)
+        phone_r = feel.lag_fit(stream.t, r_phone, t, rv)
+        out.update({"lag_rotation_ms": 1e3 * fit_r.lag, "x_raw_rotation": fit_r.rms / raw_r.rms,
+                    "tremor_cut_rotation": feel.tremor_cut(stream.t[m], r_phone[m], t, rv),
+                    "bode_rotation": [tuple(r) for r in feel.frequency_response(
+                        stream.t, r_phone, t, rv, stream.frequencies_rotation, phone_r.rotation)]})
+    return out
+
+
+def _summary(runs: list[dict]) -> dict:
+    """The worst of each intent measure over the family (and the family-mean Bode plot)."""
+    g = [b[1] for r in runs for b in r["bode"]]
+    out = {"lag_ms_max": max(r["lag_ms"] for r in runs), "tremor_cut_min": min(r["tremor_cut"] for r in runs),
+           "x_raw_max": max(r["x_raw"] for r in runs), "gain_min": min(g), "gain_max": max(g),
+           "bode_mean": [(f, float(np.mean([r["bode"][i][1] for r in runs])),
+                          float(np.mean([r["bode"][i][2] for r in runs]))) for i, (f, *_) in enumerate(runs[0]["bode"])]}
+    if "bode_rotation" in runs[0]:
+        gr = [b[1] for r in runs for b in r["bode_rotation"]]
+        out.update({"lag_rotation_ms_max": max(r["lag_rotation_ms"] for r in runs),
+                    "tremor_cut_rotation_min": min(r["tremor_cut_rotation"] for r in runs),
+                    "x_raw_rotation_max": max(r["x_raw_rotation"] for r in runs),
+                    "gain_rotation_min": min(gr), "gain_rotation_max": max(gr)})
+    return out
+
+
+def intent(quick: bool = False) -> dict:
+    """Every preset, the raw phone and the 1-euro settings on the intent family (quick: its noisiest stream)."""
+    from teledex_rt import feel
+
+    family = feel.intent_family()
+    if quick:
+        family = [family[5]]
+    streams = [(name, feel.intent_stream(spec)) for name, spec in family]
+    from teledex_rt.filter import FILTERS_DIR
+
+    d = tempfile.mkdtemp()
+    smoothed = os.path.join(d, "default_smoothing_16ms.toml")  # default with the fixed-lag smoother on
+    with open(smoothed, "w", encoding="utf-8") as f:
+        text = (FILTERS_DIR / "default.toml").read_text()
+        assert "\nlag = 0.0\n" in text, "filters/default.toml: [smoothing] lag moved"
+        f.write(text.replace("\nlag = 0.0\n", "\nlag = 0.016\n"))
+    who = [(f"{p} (whole pipeline, {ROBOT})", p, None) for p in PRESETS]
+    who += [(f"default, smoothing.lag = 16 ms (whole pipeline, {ROBOT})", smoothed, None),
+            ("default: the filter alone (no trajectory, no IK)", None, "default"),
+            ("default, smoothing.lag = 16 ms: the filter alone", None, smoothed),
+            ("raw phone stream", None, None)]
+    try:
+        import OneEuroFilter  # noqa: F401
+
+        who += [(f"1-euro min_cutoff {mc:g} Hz, beta {b:g} (filter alone)", None, (mc, b)) for mc, b in EURO]
+    except ImportError:
+        pass
+    rows = []
+    for label, preset, e in who:
+        runs = []
+        for name, st in streams:
+            r = intent_measure(st, *_intent_paths(st, preset, e))
+            r["stream"] = name
+            runs.append(r)
+        rows.append({"who": label, "preset": preset if preset in PRESETS else (
+                         "variant" if preset is not None or isinstance(e, str) else None),
+                     "runs": runs, **_summary(runs)})
+    os.remove(smoothed)
+    os.rmdir(d)
+    return {"family": [name for name, _ in family], "rows": rows}
+
+
+def _intent_table(res: dict) -> str:
+    lines = ["| pipeline | lag to intent, worst [ms] | tremor cut, worst [x] | EE-vs-intent, worst [x raw] | "
+             "gain 0.125-2 Hz, min / max | orientation: lag [ms], cut [x], x raw, gain min / max |",
+             "|---|---|---|---|---|---|"]
+    for r in res["rows"]:
+        rot = (f"{r['lag_rotation_ms_max']:.1f}, {r['tremor_cut_rotation_min']:.1f}, {r['x_raw_rotation_max']:.2f}, "
+               f"{r['gain_rotation_min']:.3f} / {r['gain_rotation_max']:.3f}") if "gain_rotation_min" in r else ""
+        lines.append(f"| {r['who']} | {r['lag_ms_max']:.1f} | {r['tremor_cut_min']:.1f} | {r['x_raw_max']:.2f} | "
+                     f"{r['gain_min']:.3f} / {r['gain_max']:.3f} | {rot} |")
+    lines += ["", "Per stream (position; EE-vs-intent [mm] and x raw, lag [ms], cut [x], largest gain):", "",
+              "| pipeline | " + " | ".join(r["stream"] for r in res["rows"][0]["runs"]) + " |",
+              "|---|" + "---|" * len(res["rows"][0]["runs"])]
+    for r in res["rows"]:
+        lines.append(f"| {r['who']} | " + " | ".join(
+            f"{x['intent_mm']:.2f} mm ({x['x_raw']:.2f}), {x['lag_ms']:.0f} ms, {x['tremor_cut']:.0f}x, "
+            f"{max(b[1] for b in x['bode']):.2f}" for x in r["runs"]) + " |")
+    return "\n".join(lines)
+
+
 def run(quick: bool = False) -> dict:
     from teledex_rt import feel
 
@@ -147,17 +290,24 @@ def run(quick: bool = False) -> dict:
                     f"{a['lag_ms']:.1f} | {a['tremor_cut']:.1f} | | | | |")
     if not anchors:
         rows.append("| 1-euro anchor | not installed (`pip install -e .[bench]`) | | | | | |")
+    res = intent(quick)
+    rows += ["", "### Against the operator's intent (the intent family)", "", _intent_table(res)]
     head = {}
+    for r in res["rows"]:
+        if r["preset"] in PRESETS:
+            for k in ("lag_ms_max", "tremor_cut_min", "x_raw_max", "gain_max"):
+                head[f"feel_intent_{r['preset']}_{k}"] = r[k]
     for r in ours:
         if r["preset"] not in PRESETS:
             continue
         for k in ("lag_ms", "tremor_cut", "lag_rotation_ms", "overshoot_mm"):
             head[f"feel_{r['preset']}_{k}"] = r[k]
     return {"suite": "feel",
-            "config": {"robot": ROBOT, "stream": f"feel_stream(FeelSpec(duration={spec.duration:g}, seed={spec.seed}))",
+            "config": {"robot": ROBOT, "intent_family": "feel.intent_family()" + (" (its noisiest stream)" if quick else ""),
+                       "stream": f"feel_stream(FeelSpec(duration={spec.duration:g}, seed={spec.seed}))",
                        "stop": "stop_stream(): 8 cm in 0.5 s, minimum jerk", "presets": ", ".join(PRESETS),
                        "anchor": "OneEuroFilter " + ", ".join(f"({a:g}, {b:g})" for a, b in EURO)},
-            "results": ours, "anchors": anchors, "table": "\n".join(rows), "headline": head}
+            "results": ours, "anchors": anchors, "intent": res, "table": "\n".join(rows), "headline": head}
 
 
 if __name__ == "__main__":

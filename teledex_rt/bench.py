@@ -163,6 +163,32 @@ def _plots(out: Path, results: dict) -> list[str]:
         ax.legend(fontsize=7)
         ax.set_title("feel: lag against tremor cut (up and left is better)", fontsize=10)
         save(fig, "feel.png", 110)
+    rows = feel.get("intent", {}).get("rows", [])
+    if rows:
+        fig, (ax_g, ax_p) = plt.subplots(1, 2, figsize=(11, 4.4))
+        for r in rows:
+            if r["who"].startswith("raw"):
+                continue  # its gain is 1 by definition
+            f, g, lag = (np.array(c) for c in zip(*r["bode_mean"]))
+            anchor = r["preset"] is None
+            kw = {"color": "grey", "ls": "--", "lw": 0.9, "alpha": 0.7} if anchor else {"lw": 1.8, "marker": "o", "ms": 4}
+            ax_g.plot(f, g, label=r["who"], **kw)
+            ax_p.plot(f, 1e3 * lag, label=r["who"], **kw)
+        ax_g.axhspan(0.95, 1.05, color="green", alpha=0.08, label="within 5 %")
+        for ax in (ax_g, ax_p):
+            ax.set_xscale("log")
+            ax.set_xticks([0.125, 0.25, 0.5, 1.0, 2.0])
+            ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+            ax.set_xlabel("voluntary frequency [Hz] (log)")
+            ax.grid(alpha=0.3, which="both")
+        ax_g.set_ylabel("gain, EE over phone [1]")
+        ax_p.set_ylabel("phase lag as a delay [ms]")
+        ax_g.legend(fontsize=6.5)
+        ax_g.set_title("gain (1: the reach as meant; over 1: exaggerated)", fontsize=10)
+        ax_p.set_title("lag at each frequency (flat: the shape kept)", fontsize=10)
+        fig.suptitle("feel: position response over the intent family (mean of its streams; dashed = 1-euro anchor)")
+        save(fig, "feel_bode.png", 110)
     return files
 
 

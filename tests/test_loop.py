@@ -4,8 +4,8 @@ import threading
 import time
 
 import numpy as np
-
 from conftest import wait_until
+
 from teledex_rt.config import ControllerConfig
 from teledex_rt.link import Sample
 from teledex_rt.loop import ControlLoop, LinkFeed
