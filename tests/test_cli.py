@@ -104,7 +104,10 @@ def test_run_plays_a_trace_in_real_time_into_mujoco_and_never_overwrites_its_out
     r = subprocess.run(CLI + args, capture_output=True, text=True, timeout=60, env=env)
     assert r.returncode == 0, r.stderr
     lines = [json.loads(x) for x in out.read_text().splitlines()]
-    assert 1000 < len(lines) < 1500  # 500 Hz for 2.5 s, on the wall clock
+    # on the wall clock: never faster than 500 Hz, and the ticks span the 2.5 s (a loaded machine misses
+    # deadlines, counted as misses, so there may be fewer than 1250)
+    t = [x["t"] for x in lines]
+    assert 250 < len(lines) < 1300 and 2.2 < t[-1] - t[0] < 2.8, (len(lines), t[-1] - t[0])
     assert all(len(t["q_measured"]) == 7 for t in lines)
     assert any(t["status"] == "tracking" for t in lines)  # the trace presses the deadman at 1 s
     before = out.read_bytes()

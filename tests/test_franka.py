@@ -136,8 +136,11 @@ def test_phone_drives_the_fr3_and_the_measured_joints_stay_inside_its_limits(sim
     # it followed the calm phase: 5 cm up, as measured, at the end of it (+-1 cm: the servo's lag)
     status = [t["status"] for t in ticks]
     assert "tracking" in status and "hold" in status
+    # the calm phase ends where the adversarial part's first frame (a 0.5 m jump) makes it hold: found so,
+    # not by counting ticks from the engagement, which a loaded machine loses
     first_track = status.index("tracking")
-    k_calm = first_track + 1900  # ~1.9 s after engaging, before the adversarial part
+    k_calm = status.index("hold", first_track) - 20
+    assert k_calm > first_track
     up = ee(fr3, qm[k_calm]) - ee(fr3, q0)
     np.testing.assert_allclose(up, [0.0, 0.0, 0.05], atol=0.01)
     # ... and rests once the phone is quiet: the last 0.3 s measured still
