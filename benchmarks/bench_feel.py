@@ -115,14 +115,13 @@ def measure(preset: str, stream_items, stop_items) -> dict:
 def euro(stream, min_cutoff: float, beta: float) -> dict | None:
     """The 1-euro filter on each position coordinate of the phone stream, its output as the EE path."""
     try:
-        from OneEuroFilter import OneEuroFilter
+        import OneEuroFilter  # noqa: F401
     except ImportError:
         return None
     from teledex_rt import feel
 
     t, p = stream.t, stream.position
-    f = [OneEuroFilter(60.0, mincutoff=min_cutoff, beta=beta, dcutoff=1.0) for _ in range(3)]
-    out = np.array([[f[k](float(x[k]), float(ti)) for k in range(3)] for ti, x in zip(t, p)])
+    out = _euro_path(t, p, min_cutoff, beta)
     m = t > 1.0
     lag = feel.lag_fit(t[m], p[m], t[m], out[m])
     # a robot following it perfectly: its output held until the next sample
@@ -130,33 +129,57 @@ def euro(stream, min_cutoff: float, beta: float) -> dict | None:
             "tremor_cut": feel.tremor_cut(t[m], p[m], t[m], out[m])}
 
 
-def _intent_paths(stream, preset: str | None, euro_setting=None):
-    """(t, EE position path, EE rotation-vector path or None) of one intent stream: the whole pipeline
-    for a preset, or the 1-euro filter on the position (its output as the path), or the raw phone."""
-    from teledex_rt import feel
-
-    if preset is not None:
-        run = _replay(_items(stream), preset)
-        return run["t"], run["p"], feel.rotvec_path(_quat_to_R(run["q"]))
-    t, p = stream.t, stream.position
-    if isinstance(euro_setting, str):  # a filter preset alone, read at 500 Hz as the arm would read it
-        from teledex_rt.filter import FilterConfig, PoseFilter
-
-        f = PoseFilter(FilterConfig.load(euro_setting))
-        t_out, pos, rot, k = [], [], [], 0
-        for tk in np.arange(t[0], t[-1], 0.002):
-            while k < len(t) and t[k] <= tk:
-                f.update(t[k], p[k], stream.rotation[k])
-                k += 1
-            e = f.predict(tk)
-            t_out.append(tk), pos.append(e.position), rot.append(e.rotation)
-        return np.array(t_out), np.array(pos), feel.rotvec_path(np.array(rot))
-    if euro_setting is None:
-        return t, p, feel.rotvec_path(stream.rotation)
+def _euro_path(t: np.ndarray, p: np.ndarray, min_cutoff: float, beta: float) -> np.ndarray:
+    """The 1-euro filter (d_cutoff 1 Hz) on each coordinate of the position samples ``p`` at times ``t``."""
     from OneEuroFilter import OneEuroFilter
 
-    f = [OneEuroFilter(60.0, mincutoff=euro_setting[0], beta=euro_setting[1], dcutoff=1.0) for _ in range(3)]
-    return t, np.array([[f[k](float(x[k]), float(ti)) for k in range(3)] for ti, x in zip(t, p)]), None
+    f = [OneEuroFilter(60.0, mincutoff=min_cutoff, beta=beta, dcutoff=1.0) for _ in range(3)]
+    return np.array([[f[k](float(x[k]), float(ti)) for k in range(3)] for ti, x in zip(t, p)])
+
+
+def _variant(folder: str, name: str, old: str, new: str) -> str:
+    """A copy of filters/default.toml in ``folder`` with the line ``old`` replaced by ``new``; its path."""
+    from teledex_rt.filter import FILTERS_DIR
+
+    text = (FILTERS_DIR / "default.toml").read_text()
+    assert f"\n{old}\n" in text, f"filters/default.toml: no line {old!r}"
+    path = os.path.join(folder, name)
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(text.replace(f"\n{old}\n", f"\n{new}\n"))
+    return path
+
+
+# the paths of one intent stream: (t, EE position path, EE rotation-vector path or None)
+def _pipeline_paths(stream, preset: str):
+    """The whole pipeline with a filter preset (name or path)."""
+    from teledex_rt import feel
+
+    run = _replay(_items(stream), preset)
+    return run["t"], run["p"], feel.rotvec_path(_quat_to_R(run["q"]))
+
+
+def _filter_paths(stream, preset: str):
+    """The filter alone, read at 500 Hz as the arm would read it (no trajectory, no IK)."""
+    from teledex_rt import feel
+    from teledex_rt.filter import FilterConfig, PoseFilter
+
+    t, p = stream.t, stream.position
+    f = PoseFilter(FilterConfig.load(preset))
+    t_out, pos, rot, k = [], [], [], 0
+    for tk in np.arange(t[0], t[-1], 0.002):
+        while k < len(t) and t[k] <= tk:
+            f.update(t[k], p[k], stream.rotation[k])
+            k += 1
+        e = f.predict(tk)
+        t_out.append(tk), pos.append(e.position), rot.append(e.rotation)
+    return np.array(t_out), np.array(pos), feel.rotvec_path(np.array(rot))
+
+
+def _raw_paths(stream):
+    """The raw phone stream, as if a robot followed it perfectly."""
+    from teledex_rt import feel
+
+    return stream.t, stream.position, feel.rotvec_path(stream.rotation)
 
 
 def intent_measure(stream, t, p, rv) -> dict:
@@ -207,37 +230,30 @@ def intent(quick: bool = False) -> dict:
     if quick:
         family = [family[5]]
     streams = [(name, feel.intent_stream(spec)) for name, spec in family]
-    from teledex_rt.filter import FILTERS_DIR
-
-    d = tempfile.mkdtemp()
-    smoothed = os.path.join(d, "default_smoothing_16ms.toml")  # default with the fixed-lag smoother on
-    with open(smoothed, "w", encoding="utf-8") as f:
-        text = (FILTERS_DIR / "default.toml").read_text()
-        assert "\nlag = 0.0\n" in text, "filters/default.toml: [smoothing] lag moved"
-        f.write(text.replace("\nlag = 0.0\n", "\nlag = 0.016\n"))
-    who = [(f"{p} (whole pipeline, {ROBOT})", p, None) for p in PRESETS]
-    who += [(f"default, smoothing.lag = 16 ms (whole pipeline, {ROBOT})", smoothed, None),
-            ("default: the filter alone (no trajectory, no IK)", None, "default"),
-            ("default, smoothing.lag = 16 ms: the filter alone", None, smoothed),
-            ("raw phone stream", None, None)]
-    try:
-        import OneEuroFilter  # noqa: F401
-
-        who += [(f"1-euro min_cutoff {mc:g} Hz, beta {b:g} (filter alone)", None, (mc, b)) for mc, b in EURO]
-    except ImportError:
-        pass
     rows = []
-    for label, preset, e in who:
-        runs = []
-        for name, st in streams:
-            r = intent_measure(st, *_intent_paths(st, preset, e))
-            r["stream"] = name
-            runs.append(r)
-        rows.append({"who": label, "preset": preset if preset in PRESETS else (
-                         "variant" if preset is not None or isinstance(e, str) else None),
-                     "runs": runs, **_summary(runs)})
-    os.remove(smoothed)
-    os.rmdir(d)
+    with tempfile.TemporaryDirectory() as d:
+        smoothed = _variant(d, "default_smoothing_16ms.toml", "lag = 0.0", "lag = 0.016")  # the smoother on
+        # (label, role: the preset's name, "variant" or None for an anchor, the paths of a stream)
+        who = [(f"{p} (whole pipeline, {ROBOT})", p, lambda st, p=p: _pipeline_paths(st, p)) for p in PRESETS]
+        who += [(f"default, smoothing.lag = 16 ms (whole pipeline, {ROBOT})", "variant",
+                 lambda st: _pipeline_paths(st, smoothed)),
+                ("default: the filter alone (no trajectory, no IK)", "variant", lambda st: _filter_paths(st, "default")),
+                ("default, smoothing.lag = 16 ms: the filter alone", "variant", lambda st: _filter_paths(st, smoothed)),
+                ("raw phone stream", None, _raw_paths)]
+        try:
+            import OneEuroFilter  # noqa: F401
+
+            who += [(f"1-euro min_cutoff {mc:g} Hz, beta {b:g} (filter alone)", None,
+                     lambda st, mc=mc, b=b: (st.t, _euro_path(st.t, st.position, mc, b), None)) for mc, b in EURO]
+        except ImportError:
+            pass
+        for label, role, paths in who:
+            runs = []
+            for name, st in streams:
+                r = intent_measure(st, *paths(st))
+                r["stream"] = name
+                runs.append(r)
+            rows.append({"who": label, "preset": role, "runs": runs, **_summary(runs)})
     return {"family": [name for name, _ in family], "rows": rows}
 
 
@@ -269,13 +285,9 @@ def run(quick: bool = False) -> dict:
     items, stop_items = _items(stream), _items(feel.stop_stream())
     ours = [measure(p, items, stop_items) for p in PRESETS]
     # default as the moving target alone (prediction.feedforward = 1): what its feedforward trades
-    from teledex_rt.filter import FILTERS_DIR
-
     with tempfile.TemporaryDirectory() as d:
-        alone = os.path.join(d, "default_feedforward_1.toml")
-        with open(alone, "w", encoding="utf-8") as f:
-            f.write((FILTERS_DIR / "default.toml").read_text().replace("\nfeedforward = 0.8", "\nfeedforward = 1.0"))
-        row = measure(alone, items, stop_items)
+        row = measure(_variant(d, "default_feedforward_1.toml", "feedforward = 0.8", "feedforward = 1.0"), items,
+                      stop_items)
     row["preset"] = "default, feedforward = 1"
     ours.append(row)
     anchors = [a for a in (euro(stream, mc, b) for mc, b in EURO) if a is not None]

@@ -417,8 +417,7 @@ class PoseFilter:
             Xp = e.Xp + Cp.dot(Xp - Xp_next)
             Xr = e.Xr + Cr.dot(Xr_rel - Xr_next)
             R = e.R.dot(pin.exp3(Xr[0]))
-            Xr = Xr.copy()
-            Xr[0] = 0.0
+            Xr[0] = 0.0  # a new array: the window's states stay as they are
         return h[j].t, Xp, Xr, R
 
     def _estimate(self, t: float):
